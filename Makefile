@@ -1,0 +1,38 @@
+# Newcomer entry points (see README):  `make demo`  and  `make test`.
+# Both set everything up first; re-running skips what is already done.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+# Debian packages: native/cross firmware builds, the fuzzer runtime, headless GL for the camera renderer, video.
+APT_PACKAGES := build-essential cmake clang libclang-rt-14-dev gcc-arm-none-eabi libnewlib-arm-none-eabi \
+                libstdc++-arm-none-eabi-newlib libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
+
+.PHONY: setup system-deps demo test clean
+
+setup: system-deps $(VENV)/.installed
+
+system-deps:
+	@missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:" $$missing; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
+	fi
+
+# torch first, pinned: 2.13.0 is the CPU wheel on this disk; the package's own range admits it,
+# so pip installs nothing bigger afterwards.
+$(VENV)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+demo: setup
+	$(BIN)/panovine protocol demo
+
+test: setup
+	$(BIN)/python -m pytest
+
+clean:
+	rm -rf build .pytest_cache .hypothesis

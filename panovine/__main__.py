@@ -1,0 +1,3 @@
+from panovine.cli import main
+
+raise SystemExit(main())

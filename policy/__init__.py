@@ -1,0 +1,1 @@
+"""Whole-body visuomotor policy: data windows, diffusion transformer, training, inference, evaluation."""

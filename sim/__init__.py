@@ -1,0 +1,1 @@
+"""Vine-robot simulator: physics, scenes, 19-camera renderer, scripted expert, the in-process SimRobot."""
