@@ -1,0 +1,183 @@
+"""Checkpoints: a directory of safetensors files and JSON, never pickles.
+
+    config.json              format/version, the full PolicyConfig, cameras, image size, rates, progress
+    model.safetensors        the trained weights, normaliser statistics included (buffers)
+    ema.safetensors          the EMA weights (what evaluation and deployment use by default)
+    train_state.safetensors  optimiser moments and RNG state, for --resume
+    train_state.json         optimiser hyper-parameters (param groups) and non-tensor state
+
+A checkpoint is rebuilt from config.json alone (no class paths, no pretrained download) and is written
+to a temporary directory first, then renamed, so a crash never leaves a half-written checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from .config import ConfigError, PolicyConfig, config_from_plain
+from .model import DiffusionPolicy, PolicyError
+
+FORMAT = "panovine-policy"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    config: PolicyConfig
+    cameras: tuple[int, ...]  # store camera indices the policy sees, in token order
+    camera_names: tuple[str, ...]  # all cameras of the store it was trained on
+    image_size: tuple[int, int]  # (H, W) of the recorded frames
+    control_hz: float  # recording rate; the policy runs at control_hz / frame_stride
+    step: int
+    epoch: int
+
+    @property
+    def policy_hz(self) -> float:
+        return self.control_hz / self.config.data.frame_stride
+
+    def to_json(self) -> dict:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "config": self.config.to_dict(),
+            "cameras": list(self.cameras),
+            "camera_names": list(self.camera_names),
+            "image_size": list(self.image_size),
+            "control_hz": self.control_hz,
+            "step": self.step,
+            "epoch": self.epoch,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict, where: str) -> "CheckpointInfo":
+        if data.get("format") != FORMAT:
+            raise PolicyError(f"{where}: not a PanoVine policy checkpoint (format {data.get('format')!r})")
+        if data.get("version") != VERSION:
+            raise PolicyError(f"{where}: checkpoint version {data.get('version')!r}, this code reads version {VERSION}")
+        try:
+            config = config_from_plain(data["config"])
+        except ConfigError as err:
+            raise PolicyError(f"{where}: {err}") from None
+        return cls(
+            config=config,
+            cameras=tuple(int(c) for c in data["cameras"]),
+            camera_names=tuple(data["camera_names"]),
+            image_size=(int(data["image_size"][0]), int(data["image_size"][1])),
+            control_hz=float(data["control_hz"]),
+            step=int(data["step"]),
+            epoch=int(data["epoch"]),
+        )
+
+
+def _state_dict(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().contiguous().cpu() for k, v in module.state_dict().items()}
+
+
+def _optimizer_to_files(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    state = optimizer.state_dict()
+    tensors, plain_state = {}, {}
+    for index, entry in state["state"].items():
+        for name, value in entry.items():
+            if isinstance(value, torch.Tensor):
+                tensors[f"optim.{index}.{name}"] = value.detach().contiguous().cpu()
+            else:
+                plain_state.setdefault(str(index), {})[name] = value
+    return tensors, {"param_groups": state["param_groups"], "state": plain_state}
+
+
+def _optimizer_from_files(tensors: dict[str, torch.Tensor], plain: dict) -> dict:
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        if key.startswith("optim."):
+            _, index, name = key.split(".", 2)
+            state.setdefault(int(index), {})[name] = value
+    for index, entries in plain["state"].items():
+        state.setdefault(int(index), {}).update(entries)
+    return {"state": state, "param_groups": plain["param_groups"]}
+
+
+def save_checkpoint(
+    path: Path,
+    info: CheckpointInfo,
+    policy: DiffusionPolicy,
+    ema_policy: DiffusionPolicy | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        (staging / "config.json").write_text(json.dumps(info.to_json(), indent=2) + "\n")
+        save_file(_state_dict(policy), staging / "model.safetensors", metadata={"format": FORMAT})
+        if ema_policy is not None:
+            save_file(_state_dict(ema_policy), staging / "ema.safetensors", metadata={"format": FORMAT})
+        if optimizer is not None:
+            tensors, plain = _optimizer_to_files(optimizer)
+            tensors["rng.torch"] = torch.get_rng_state()
+            if torch.cuda.is_available():
+                tensors["rng.cuda"] = torch.cuda.get_rng_state()
+            save_file(tensors, staging / "train_state.safetensors")
+            (staging / "train_state.json").write_text(json.dumps(plain) + "\n")
+        old = path.with_name(f".{path.name}.old")
+        if path.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(path, old)
+        os.replace(staging, path)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return path
+
+
+def read_info(path: Path) -> CheckpointInfo:
+    path = Path(path)
+    config_file = path / "config.json"
+    if not config_file.is_file():
+        raise PolicyError(f"{path}: not a checkpoint directory (no config.json)")
+    try:
+        data = json.loads(config_file.read_text())
+    except json.JSONDecodeError as err:
+        raise PolicyError(f"{config_file}: not valid JSON ({err})") from None
+    return CheckpointInfo.from_json(data, str(path))
+
+
+def build_policy(info: CheckpointInfo, load_pretrained: bool = False) -> DiffusionPolicy:
+    return DiffusionPolicy(info.config, num_cameras=len(info.cameras), load_pretrained=load_pretrained)
+
+
+def load_weights(policy: torch.nn.Module, file: Path) -> None:
+    policy.load_state_dict(load_file(str(file)), strict=True)
+
+
+def load_policy(path: Path, device: str | torch.device = "cpu", use_ema: bool = True) -> tuple[DiffusionPolicy, CheckpointInfo]:
+    """The policy in eval mode on `device`; EMA weights when present and asked for."""
+    path = Path(path)
+    info = read_info(path)
+    weights = path / "ema.safetensors"
+    if not (use_ema and weights.is_file()):
+        weights = path / "model.safetensors"
+    if not weights.is_file():
+        raise PolicyError(f"{path}: checkpoint has no {weights.name}")
+    policy = build_policy(info)
+    load_weights(policy, weights)
+    return policy.to(device).eval(), info
+
+
+def load_train_state(path: Path, optimizer: torch.optim.Optimizer) -> None:
+    """Restore optimiser moments and the RNG state saved next to the weights."""
+    path = Path(path)
+    tensors = load_file(str(path / "train_state.safetensors"))
+    plain = json.loads((path / "train_state.json").read_text())
+    optimizer.load_state_dict(_optimizer_from_files(tensors, plain))
+    torch.set_rng_state(tensors["rng.torch"])
+    if "rng.cuda" in tensors and torch.cuda.is_available():
+        torch.cuda.set_rng_state(tensors["rng.cuda"])

@@ -1,0 +1,233 @@
+"""The diffusion-transformer policy: observation encoder, DiT denoiser and the DDIM noise schedule.
+
+Observation tokens, per history step: one token per camera (the CLS embedding of a timm ViT shared by
+all cameras, projected to the model width, plus an optional learned per-camera embedding) and one
+proprioception token (absolute and relative channels, `relative.proprio_features`), each plus a learned
+history-step embedding. A time token (sinusoidal timestep embedding through an MLP) joins them. The
+denoiser is a pre-norm transformer decoder over the T_p action tokens that cross-attends to those
+observation tokens and predicts the noise (epsilon).
+
+Noise schedule: diffusers `DDIMScheduler`, squared-cosine betas, 50 training steps. Inference takes 16
+steps with `timestep_spacing="trailing"`, visiting t = 49, 46, 43, 40, 37, 33, 30, 27, 24, 21, 18, 15, 11,
+8, 5, 2 (`inference_timesteps`), so denoising starts from pure noise at the last training step (the
+"leading" default would start at t = 45 and end at 0). diffusers' DDIM step always goes to t - 3 (= 50 // 16)
+and the last step lands on the clean sample (alpha = 1).
+
+Pretrained weights: the paper preset loads CLIP ViT-B/16 from `encoder.weights_file` (timm's
+`pretrained_cfg_overlay=dict(file=...)`) or from the Hugging Face hub; if neither works, `PolicyError`
+says what to do. A checkpoint is rebuilt with `load_pretrained=False` since its own weights follow.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import timm
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler
+from torch import nn
+from torch.utils.checkpoint import checkpoint
+
+from panovine.robot import ACTION_DIM
+
+from . import relative
+from .config import DiffusionConfig, EncoderConfig, PolicyConfig
+from .images import ImagePipeline
+from .normalizer import RangeNormalizer
+
+
+class PolicyError(RuntimeError):
+    """A problem the user can fix (missing weights, wrong data); one clear line."""
+
+
+def make_scheduler(config: DiffusionConfig) -> DDIMScheduler:
+    return DDIMScheduler(
+        num_train_timesteps=config.train_steps,
+        beta_schedule=config.beta_schedule,
+        prediction_type=config.prediction_type,
+        timestep_spacing=config.timestep_spacing,
+        clip_sample=config.clip_sample,
+        set_alpha_to_one=True,
+        steps_offset=0,
+    )
+
+
+def inference_timesteps(config: DiffusionConfig) -> list[int]:
+    """The timesteps the sampler visits, in order."""
+    scheduler = make_scheduler(config)
+    scheduler.set_timesteps(config.inference_steps)
+    return [int(t) for t in scheduler.timesteps]
+
+
+def create_backbone(config: EncoderConfig, load_pretrained: bool) -> tuple[nn.Module, int, tuple, tuple]:
+    """The timm image encoder (classifier removed: it returns the pooled CLS token), its square input
+    size and the normalisation mean/std from its own pretrained config."""
+    if not timm.is_model(config.name):
+        raise PolicyError(f"model.encoder.name: timm has no model {config.name!r}")
+    kwargs = dict(config.model_kwargs)
+    kwargs["num_classes"] = 0
+    if config.image_size is not None:
+        kwargs["img_size"] = config.image_size
+    pretrained = config.pretrained and load_pretrained
+    if pretrained and config.weights_file is not None:
+        weights = Path(config.weights_file).expanduser()
+        if not weights.is_file():
+            raise PolicyError(
+                f"encoder weights file {str(weights)!r} does not exist "
+                f"(model.encoder.weights_file; copy the timm weights of {config.name} there)"
+            )
+        kwargs["pretrained_cfg_overlay"] = dict(file=str(weights))
+    try:
+        backbone = timm.create_model(config.name, pretrained=pretrained, **kwargs)
+    except Exception as err:  # timm/hub raise many kinds (offline, missing file, bad checkpoint)
+        if not pretrained:
+            raise
+        where = f"file {config.weights_file!r}" if config.weights_file else "the Hugging Face hub"
+        raise PolicyError(
+            f"could not load pretrained weights for {config.name} from {where} ({type(err).__name__}: "
+            f"{str(err).splitlines()[0] if str(err) else ''}); offline machines need "
+            f"model.encoder.weights_file=PATH, or model.encoder.pretrained=false for random weights"
+        ) from None
+    data_config = backbone.pretrained_cfg
+    size = config.image_size or int(data_config["input_size"][-1])
+    return backbone, size, tuple(data_config["mean"]), tuple(data_config["std"])
+
+
+class SinusoidalEmbedding(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        half = self.dim // 2
+        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / max(half - 1, 1))
+        angles = t.float()[:, None] * freqs[None, :]
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class DiffusionPolicy(nn.Module):
+    """Batch layout (what the data loader yields and the runner builds):
+    frames (B, T_o, C, 3, H, W) uint8 RGB, revealed (B, T_o, C) bool, proprio (B, T_o, 7) absolute,
+    actions (B, T_p, 7) absolute targets (training only). C = number of cameras the policy sees."""
+
+    def __init__(self, config: PolicyConfig, num_cameras: int, load_pretrained: bool = True):
+        super().__init__()
+        self.config = config
+        model = config.model
+        self.num_cameras = num_cameras
+        self.obs_history = model.obs_history
+        self.action_horizon = model.action_horizon
+        width = model.emb_dim
+
+        self.backbone, input_size, mean, std = create_backbone(model.encoder, load_pretrained)
+        if model.encoder.grad_checkpointing:
+            self.backbone.set_grad_checkpointing(True)
+        self.images = ImagePipeline(input_size, mean, std, config.augment)
+        self.view_proj = nn.Linear(self.backbone.num_features, width)
+        self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES, width)
+        self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding else None
+        self.history_emb = nn.Parameter(torch.zeros(model.obs_history, width))
+        self.time_mlp = nn.Sequential(SinusoidalEmbedding(width), nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width))
+        self.action_in = nn.Linear(ACTION_DIM, width)
+        self.action_pos = nn.Parameter(torch.zeros(model.action_horizon, width))
+        self.memory_norm = nn.LayerNorm(width)
+        self.layers = nn.ModuleList(
+            nn.TransformerDecoderLayer(
+                width, model.heads, 4 * width, dropout=model.attn_dropout, activation="gelu", batch_first=True, norm_first=True
+            )
+            for _ in range(model.depth)
+        )
+        self.out_norm = nn.LayerNorm(width)
+        self.head = nn.Linear(width, ACTION_DIM)
+        self.obs_normalizer = RangeNormalizer(relative.PROPRIO_FEATURES)
+        self.action_normalizer = RangeNormalizer(ACTION_DIM)
+        for p in (self.camera_emb, self.history_emb, self.action_pos):
+            if p is not None:
+                nn.init.normal_(p, std=0.02)
+
+        self.scheduler = make_scheduler(config.diffusion)
+        self.scheduler.set_timesteps(config.diffusion.inference_steps)
+        self._grad_checkpointing = model.encoder.grad_checkpointing
+
+    # --- observation encoding -------------------------------------------------------------------
+    def encode_frames(self, frames: torch.Tensor, keep: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(..., 3, H, W) uint8 -> (..., D_enc) CLS embeddings. `keep` (training): False = black frame."""
+        lead = frames.shape[:-3]
+        pixels = self.images(frames, keep, generator)
+        features = self.backbone(pixels.reshape(-1, *pixels.shape[-3:]))
+        return features.reshape(*lead, -1)
+
+    def observation_tokens(self, frame_features: torch.Tensor, proprio: torch.Tensor, revealed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """frame_features (B, T_o, C, D_enc), proprio (B, T_o, 7) absolute, revealed (B, T_o, C) ->
+        tokens (B, T_o * (C + 1), D) and a key padding mask (True = ignore) when masking unrevealed cameras."""
+        batch, steps, cameras, _ = frame_features.shape
+        views = self.view_proj(frame_features)
+        if self.camera_emb is not None:
+            views = views + self.camera_emb[None, None]
+        obs = self.obs_normalizer.normalize(relative.proprio_features(proprio))
+        proprio_tokens = self.proprio_proj(obs)[:, :, None]
+        tokens = torch.cat([views, proprio_tokens], dim=2) + self.history_emb[None, :, None]
+        tokens = tokens.reshape(batch, steps * (cameras + 1), -1)
+        if not self.config.model.mask_unrevealed:
+            return tokens, None
+        ignore = torch.cat([~revealed.bool(), torch.zeros(batch, steps, 1, dtype=torch.bool, device=revealed.device)], dim=2)
+        return tokens, ignore.reshape(batch, -1)
+
+    # --- denoiser -------------------------------------------------------------------------------
+    def denoise(self, noisy: torch.Tensor, timesteps: torch.Tensor, tokens: torch.Tensor, ignore: torch.Tensor | None) -> torch.Tensor:
+        """Predict the noise in `noisy` (B, T_p, 7) at `timesteps` (B,) given observation tokens."""
+        time_token = self.time_mlp(timesteps)[:, None]
+        memory = self.memory_norm(torch.cat([time_token, tokens], dim=1))
+        if ignore is not None:
+            ignore = torch.cat([torch.zeros_like(ignore[:, :1]), ignore], dim=1)
+        x = self.action_in(noisy) + self.action_pos[None]
+        for layer in self.layers:
+            if self._grad_checkpointing and self.training:
+                x = checkpoint(layer, x, memory, None, None, None, ignore, use_reentrant=False)
+            else:
+                x = layer(x, memory, memory_key_padding_mask=ignore)
+        return self.head(self.out_norm(x))
+
+    # --- training -------------------------------------------------------------------------------
+    def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The training loss (epsilon MSE) on one batch; `generator` makes the noise reproducible."""
+        frames, proprio, actions = batch["frames"], batch["proprio"], batch["actions"]
+        size, cameras = frames.shape[0], frames.shape[2]
+        keep = self.images.camera_dropout_mask(size, cameras, frames.device, generator)[:, None] if self.training else None
+        features = self.encode_frames(frames, keep, generator)
+        tokens, ignore = self.observation_tokens(features, proprio, batch["revealed"])
+        target = self.action_normalizer.normalize(relative.actions_to_relative(actions, relative.reference(proprio)))
+        noise = torch.randn(target.shape, generator=generator, device=target.device)
+        perturbation = torch.randn(target.shape, generator=generator, device=target.device)
+        timesteps = torch.randint(0, self.scheduler.config.num_train_timesteps, (size,), generator=generator, device=target.device)
+        # Input perturbation: the input carries slightly more noise than the target says (Ning et al.).
+        noisy = self.scheduler.add_noise(target, noise + self.config.diffusion.input_perturbation * perturbation, timesteps)
+        return F.mse_loss(self.denoise(noisy, timesteps, tokens, ignore), noise)
+
+    # --- inference ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict_actions(self, frame_features: torch.Tensor, proprio: torch.Tensor, revealed: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Absolute action chunk (B, T_p, 7) from encoded frames (B, T_o, C, D_enc) and proprio (B, T_o, 7)."""
+        tokens, ignore = self.observation_tokens(frame_features, proprio, revealed)
+        batch = proprio.shape[0]
+        x = torch.randn((batch, self.action_horizon, ACTION_DIM), generator=generator, device=proprio.device)
+        for t in self.scheduler.timesteps:
+            eps = self.denoise(x, t.expand(batch).to(proprio.device), tokens, ignore)
+            x = self.scheduler.step(eps, int(t), x).prev_sample
+        rel = self.action_normalizer.unnormalize(x)
+        return relative.actions_to_absolute(rel, relative.reference(proprio))
+
+    def fit_normalizers(self, proprio_windows: np.ndarray, action_windows: np.ndarray) -> None:
+        """Fit once on all training windows: proprio (N, T_o, 7) and actions (N, T_p, 7), absolute."""
+        self.obs_normalizer.fit(relative.proprio_features(proprio_windows))
+        self.action_normalizer.fit(relative.actions_to_relative(action_windows, relative.reference(proprio_windows)))
+
+    def parameter_groups(self) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
+        """(backbone parameters, everything else): they train at different learning rates."""
+        backbone = [p for p in self.backbone.parameters() if p.requires_grad]
+        backbone_ids = {id(p) for p in backbone}
+        rest = [p for p in self.parameters() if p.requires_grad and id(p) not in backbone_ids]
+        return backbone, rest

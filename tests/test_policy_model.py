@@ -1,0 +1,304 @@
+"""Policy model parts: config, relative representation, image pipeline, DiT, DDIM, EMA, LR, checkpoints."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from panovine.policy import relative
+from panovine.policy.checkpoint import CheckpointInfo, load_policy, load_train_state, save_checkpoint
+from panovine.policy.config import ConfigError, PolicyConfig, config_from_plain, load_config
+from panovine.policy.ema import EMA, ema_decay
+from panovine.policy.model import DiffusionPolicy, PolicyError, inference_timesteps
+from panovine.policy.optim import lr_factor, make_optimizer, set_learning_rates
+
+TINY = [
+    "model.emb_dim=32",
+    "model.depth=1",
+    "model.heads=2",
+    "model.encoder.image_size=16",
+    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
+]
+
+
+def tiny_config(*extra: str) -> PolicyConfig:
+    return load_config("sim-small", [*TINY, *extra])
+
+
+def random_batch(batch=2, cameras=19, size=24, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "frames": torch.randint(0, 256, (batch, 2, cameras, 3, size, size), dtype=torch.uint8, generator=g),
+        "revealed": torch.rand(batch, 2, cameras, generator=g) > 0.3,
+        "proprio": torch.randn(batch, 2, 7, generator=g),
+        "actions": torch.randn(batch, 8, 7, generator=g),
+    }
+
+
+def fitted_policy(config=None, cameras=19) -> DiffusionPolicy:
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(config or tiny_config(), num_cameras=cameras)
+    batch = random_batch(4, cameras)
+    policy.fit_normalizers(batch["proprio"].numpy(), batch["actions"].numpy())
+    return policy
+
+
+# --- config -------------------------------------------------------------------------------------
+
+
+def test_presets_load_and_paper_values():
+    paper = load_config("paper")
+    assert paper.model.emb_dim == 768 and paper.model.depth == 7 and paper.model.heads == 8
+    assert paper.model.encoder.name == "vit_base_patch16_clip_224.openai"
+    assert paper.train.betas == (0.95, 0.999) and paper.train.warmup_steps == 2000
+    assert paper.diffusion.train_steps == 50 and paper.diffusion.inference_steps == 16
+    assert paper == PolicyConfig()  # the YAML spells out the dataclass defaults
+    small = load_config("sim-small", ["train.epochs=3", "data.cameras=[0]", "data.rebalance_ratio=null"])
+    assert small.train.epochs == 3 and small.data.cameras == (0,) and small.data.rebalance_ratio is None
+    assert config_from_plain(small.to_dict()) == small
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("train.epochs=ten", "train.epochs: expected an integer"),
+        ("model.encoder.colour=1", "model.encoder.colour: unknown key"),
+        ("data.rebalance_ratio=1.5", "data.rebalance_ratio: must be in (0, 1)"),
+        ("train.betas=[0.9]", "train.betas: expected a list of 2 values"),
+        ("model.emb_dim=102", "model.emb_dim: must be a positive multiple of heads"),
+        ("train", "expected KEY=VALUE"),
+    ],
+)
+def test_config_errors_name_the_key(override, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_config("sim-small", [override])
+
+
+def test_unknown_preset_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="paper"):
+        load_config("nope")
+
+
+# --- relative representation --------------------------------------------------------------------
+
+finite = st.floats(-10, 10, allow_nan=False, width=32)
+
+
+@settings(max_examples=50, deadline=None)
+@given(arrays(np.float32, (3, 2, 7), elements=finite), arrays(np.float32, (3, 8, 7), elements=finite))
+def test_relative_round_trip(proprio, actions):
+    ref = relative.reference(proprio)
+    back = relative.actions_to_absolute(relative.actions_to_relative(actions, ref), ref)
+    np.testing.assert_allclose(back, actions, atol=1e-5)
+    features = relative.proprio_features(proprio)
+    assert features.shape == (3, 2, 14)
+    np.testing.assert_array_equal(features[..., :7], proprio)
+    np.testing.assert_array_equal(features[:, -1, 7:], 0.0)  # the latest step is the reference
+    torch_features = relative.proprio_features(torch.from_numpy(proprio))
+    np.testing.assert_allclose(torch_features.numpy(), features)
+
+
+# --- image pipeline -----------------------------------------------------------------------------
+
+
+def test_image_pipeline_uses_encoder_normalisation_and_jitter_only_in_training():
+    policy = fitted_policy()
+    pipeline = policy.images
+    expected_mean = torch.tensor(policy.backbone.pretrained_cfg["mean"]).view(1, 3, 1, 1)
+    torch.testing.assert_close(pipeline.mean, expected_mean)
+    frames = torch.full((4, 3, 40, 40), 128, dtype=torch.uint8)
+    pipeline.eval()
+    a, b = pipeline(frames), pipeline(frames)
+    assert a.shape == (4, 3, 16, 16)
+    torch.testing.assert_close(a, b)  # deterministic: no jitter at inference
+    torch.testing.assert_close(a[0, :, 0, 0], ((128 / 255 - pipeline.mean) / pipeline.std).view(3))
+    pipeline.train()
+    jittered = pipeline(frames)
+    assert not torch.allclose(jittered, a)
+    assert not torch.allclose(jittered[0], jittered[1])  # per-image, not per-batch parameters
+
+
+def test_clip_preset_takes_clip_statistics_not_imagenet():
+    config = load_config("paper", ["model.encoder.pretrained=false", "model.depth=1", "model.emb_dim=64"])
+    policy = DiffusionPolicy(config, num_cameras=1)
+    torch.testing.assert_close(policy.images.mean.flatten(), torch.tensor([0.48145466, 0.4578275, 0.40821073]))
+    assert policy.images.input_size == 224
+
+
+def test_camera_dropout_gives_black_frames_for_the_whole_window():
+    policy = fitted_policy(tiny_config("augment.camera_dropout=0.5"))
+    pipeline = policy.images.train()
+    g = torch.Generator().manual_seed(1)
+    keep = pipeline.camera_dropout_mask(8, 19, "cpu", g)
+    assert 0 < (~keep).sum() < keep.numel()
+    frames = torch.randint(1, 256, (8, 2, 19, 3, 16, 16), dtype=torch.uint8)
+    out = pipeline(frames, keep[:, None], g)
+    black = ((0.0 - pipeline.mean) / pipeline.std).view(3, 1, 1)
+    for b, c in zip(*torch.nonzero(~keep, as_tuple=True)):
+        for step in range(2):
+            torch.testing.assert_close(out[b, step, c], black.expand(3, 16, 16))
+    kept = torch.nonzero(keep)[0]
+    assert not torch.allclose(out[kept[0], 0, kept[1]], black.expand(3, 16, 16))
+    pipeline.eval()
+    clean = pipeline(frames, keep[:, None])
+    dropped = clean[:, 0][~keep]  # (n, 3, 16, 16): frames that training would have blacked out
+    assert not torch.allclose(dropped, black.expand_as(dropped))  # no dropout at inference
+
+
+# --- model --------------------------------------------------------------------------------------
+
+
+def test_shapes_through_the_whole_model_and_unrevealed_mask():
+    policy = fitted_policy(tiny_config("model.mask_unrevealed=true")).eval()
+    batch = random_batch()
+    features = policy.encode_frames(batch["frames"])
+    assert features.shape == (2, 2, 19, 32)
+    tokens, ignore = policy.observation_tokens(features, batch["proprio"], batch["revealed"])
+    assert tokens.shape == (2, 2 * 20, 32)
+    assert ignore.shape == (2, 40) and ignore.sum() == (~batch["revealed"]).sum()
+    assert not ignore.reshape(2, 2, 20)[:, :, -1].any()  # proprio tokens are never masked
+    actions = policy.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0))
+    assert actions.shape == (2, 8, 7) and torch.isfinite(actions).all()
+
+
+def test_one_training_step_gives_finite_loss_and_changes_weights():
+    policy = fitted_policy().train()
+    optimizer = make_optimizer(policy, policy.config.train)
+    set_learning_rates(optimizer, 10, 100, 1000)
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    loss = policy(random_batch())
+    assert torch.isfinite(loss) and loss.item() > 0
+    loss.backward()
+    optimizer.step()
+    after = policy.state_dict()
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert any(k.startswith("backbone.") for k in changed)
+    assert any(k.startswith("layers.") for k in changed)
+    assert "action_normalizer.center" not in changed  # statistics are fitted once, not trained
+
+
+def test_parameter_groups_split_backbone_and_rest():
+    policy = fitted_policy()
+    optimizer = make_optimizer(policy, load_config("paper").train)
+    backbone, rest = optimizer.param_groups
+    assert backbone["lr"] == 3e-5 and rest["lr"] == 3e-4
+    assert backbone["weight_decay"] == 1e-6 and rest["betas"] == (0.95, 0.999)
+    assert sum(p.numel() for p in backbone["params"]) == sum(p.numel() for p in policy.backbone.parameters())
+    assert len(backbone["params"]) + len(rest["params"]) == len(list(policy.parameters()))
+
+
+def test_ddim_timesteps_are_the_documented_ones():
+    config = load_config("paper").diffusion
+    assert inference_timesteps(config) == [49, 46, 43, 40, 37, 33, 30, 27, 24, 21, 18, 15, 11, 8, 5, 2]
+    policy = fitted_policy()
+    assert policy.scheduler.config.beta_schedule == "squaredcos_cap_v2"
+    assert policy.scheduler.config.prediction_type == "epsilon"
+    assert policy.scheduler.timesteps.tolist() == inference_timesteps(policy.config.diffusion)
+
+
+def test_ema_decay_follows_its_formula_and_averages():
+    for step in (1, 2, 10, 1000, 10**6):
+        assert ema_decay(step, 0.75, 0.9999) == pytest.approx(min(0.9999, 1 - (1 + step) ** -0.75))
+    assert ema_decay(0, 0.75, 0.9999) == 0.0
+    assert ema_decay(10**9, 0.75, 0.9999) == 0.9999
+    model = torch.nn.Linear(1, 1, bias=False)
+    ema = EMA(model, power=0.75, max_decay=0.9999)
+    with torch.no_grad():
+        model.weight.fill_(2.0)
+    ema.update(model)  # decay 0: a copy
+    assert ema.model.weight.item() == pytest.approx(2.0)
+    with torch.no_grad():
+        model.weight.fill_(4.0)
+    ema.update(model)
+    d = 1 - 2**-0.75
+    assert ema.model.weight.item() == pytest.approx(d * 2.0 + (1 - d) * 4.0)
+
+
+def test_cosine_schedule_with_warmup():
+    assert lr_factor(0, 100, 1000) == 0.0
+    assert lr_factor(50, 100, 1000) == pytest.approx(0.5)
+    assert lr_factor(100, 100, 1000) == pytest.approx(1.0)
+    assert lr_factor(550, 100, 1000) == pytest.approx(0.5)
+    assert lr_factor(1000, 100, 1000) == pytest.approx(0.0)
+    assert lr_factor(5000, 100, 1000) == pytest.approx(0.0)
+    factors = [lr_factor(s, 100, 1000) for s in range(100, 1001)]
+    assert all(a >= b for a, b in zip(factors, factors[1:]))
+
+
+def test_save_load_gives_identical_predictions(tmp_path):
+    policy = fitted_policy().train()
+    optimizer = make_optimizer(policy, policy.config.train)
+    policy(random_batch()).backward()
+    optimizer.step()
+    ema = EMA(policy)
+    ema.update(policy)
+    info = CheckpointInfo(policy.config, tuple(range(19)), tuple(f"cam{i}" for i in range(19)), (24, 24), 15.0, step=1, epoch=0)
+    save_checkpoint(tmp_path / "ckpt", info, policy, ema.model, optimizer)
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == [
+        "config.json", "ema.safetensors", "model.safetensors", "train_state.json", "train_state.safetensors"
+    ]
+    loaded, loaded_info = load_policy(tmp_path / "ckpt", use_ema=False)
+    assert loaded_info == info and not loaded.training
+    batch = random_batch(seed=3)
+    policy.eval()
+    outputs = []
+    for model in (policy, loaded):
+        features = model.encode_frames(batch["frames"])
+        outputs.append(model.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(5)))
+    torch.testing.assert_close(outputs[0], outputs[1], rtol=0, atol=0)
+    # optimiser moments survive too
+    fresh = make_optimizer(loaded, loaded.config.train)
+    load_train_state(tmp_path / "ckpt", fresh)
+    saved, restored = optimizer.state_dict()["state"], fresh.state_dict()["state"]
+    assert saved.keys() == restored.keys()
+    for index in saved:
+        torch.testing.assert_close(saved[index]["exp_avg_sq"], restored[index]["exp_avg_sq"])
+        torch.testing.assert_close(saved[index]["step"], restored[index]["step"])
+
+
+def test_not_a_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(PolicyError, match="not a checkpoint directory"):
+        load_policy(tmp_path)
+
+
+def test_paper_preset_builds_and_reports_its_size():
+    policy = DiffusionPolicy(load_config("paper", ["model.encoder.pretrained=false"]), num_cameras=19, load_pretrained=False)
+    backbone = sum(p.numel() for p in policy.backbone.parameters())
+    total = sum(p.numel() for p in policy.parameters())
+    print(f"paper preset: {total / 1e6:.1f} M parameters ({backbone / 1e6:.1f} M in the CLIP ViT-B/16)")
+    assert backbone == pytest.approx(85.8e6, rel=0.01)
+    assert 140e6 < total < 170e6
+    assert policy.images.input_size == 224
+
+
+def test_missing_weights_file_is_a_clear_error(tmp_path):
+    config = load_config("paper", [f"model.encoder.weights_file={tmp_path / 'clip.safetensors'}"])
+    with pytest.raises(PolicyError, match=r"encoder weights file .*clip\.safetensors.* does not exist"):
+        DiffusionPolicy(config, num_cameras=19)
+
+
+def test_hub_unavailable_is_a_clear_error(monkeypatch):
+    import huggingface_hub.constants
+
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)  # read per call; no network wait
+    with pytest.raises(PolicyError, match="model.encoder.weights_file=PATH"):
+        DiffusionPolicy(tiny_config("model.encoder.pretrained=true", "model.encoder.name=vit_tiny_patch16_224.augreg_in21k"), num_cameras=1)
+
+
+def test_encoder_weights_load_from_a_local_file(tmp_path):
+    from safetensors.torch import save_file
+
+    source = fitted_policy()
+    file = tmp_path / "encoder.safetensors"
+    save_file({k: v.contiguous() for k, v in source.backbone.state_dict().items()}, str(file))
+    torch.manual_seed(123)  # a different random init, overwritten by the file
+    loaded = DiffusionPolicy(tiny_config("model.encoder.pretrained=true", f"model.encoder.weights_file={file}"), num_cameras=19)
+    for (name, a), b in zip(source.backbone.state_dict().items(), loaded.backbone.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name)
+    assert math.isfinite(loaded.encode_frames(random_batch()["frames"]).sum().item())
