@@ -1,0 +1,147 @@
+"""Joint-space targets to per-motor commands, and encoder readings back to joint angles.
+
+Each joint has two antagonistic motors (primary, antagonist) with an encoder each. A motor's `sign`
+relates its encoder ticks to the joint table's ticks, and positive duty moves its ticks up, so the same
+sign turns a joint command into both motors' commands. Limits are enforced here, on the host, as well as
+in the firmware: out-of-range requests are clamped and reported in `JointCommands.limited`.
+
+The bus client maps each `MotorCommand` onto the protocol's JOINT_COMMANDS entry for (node, channel).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from panovine.host.config import JointConfig, MotorChannel, RobotConfig
+from panovine.robot import NUM_ENCODERS, NUM_JOINTS, NUM_LOCAL_UNITS
+
+
+class MotorMode(str, enum.Enum):
+    COAST = "coast"  # driver asleep: outputs float, the joint is free
+    BRAKE = "brake"  # outputs shorted: the joint resists motion
+    PWM_PULSE = "pwm_pulse"  # signed duty for pulse_ms, then brake (teleop rate control)
+    POSITION = "position"  # the local closes the loop on its encoder to target_ticks, duty <= max_duty
+
+
+@dataclass(frozen=True)
+class MotorCommand:
+    node: int  # local unit address, 1..6
+    channel: int  # 0 or 1
+    mode: MotorMode
+    duty: float = 0.0  # pwm_pulse: signed fraction of full scale, [-1, 1]
+    pulse_ms: int = 0  # pwm_pulse: how long the duty is applied
+    target_ticks: int = 0  # position: encoder target
+    max_duty: float = 0.0  # position: cap for the local's loop output
+
+
+@dataclass(frozen=True)
+class LimitEvent:
+    """A request the host changed to stay within the configured limits."""
+
+    joint: int
+    joint_name: str
+    quantity: str  # "angle" or "rate"
+    requested: float  # rad or rad/s
+    applied: float
+    reason: str
+
+    def message(self) -> str:
+        unit = "deg" if self.quantity == "angle" else "deg/s"
+        return (f"joint {self.joint} ({self.joint_name}): {self.quantity} {np.degrees(self.requested):.1f} {unit} "
+                f"limited to {np.degrees(self.applied):.1f} {unit} ({self.reason})")
+
+
+@dataclass(frozen=True)
+class JointCommands:
+    motors: tuple[MotorCommand, ...]  # two per joint: [j0 primary, j0 antagonist, j1 primary, ...]
+    limited: tuple[LimitEvent, ...] = ()
+
+    def messages(self) -> tuple[str, ...]:
+        return tuple(event.message() for event in self.limited)
+
+
+class JointController:
+    def __init__(self, config: RobotConfig):
+        self.joints: tuple[JointConfig, ...] = config.joints
+        self.pulse_ms = config.joint_control.pulse_ms
+
+    # --- commands ---------------------------------------------------------------------------------
+
+    def position(self, angles_rad) -> JointCommands:
+        """Joint-angle targets -> encoder tick targets for both motors of every joint."""
+        angles = self._vector(angles_rad, "joint angle targets")
+        motors, limited = [], []
+        for i, (joint, requested) in enumerate(zip(self.joints, angles)):
+            applied = float(np.clip(requested, joint.min_angle, joint.max_angle))
+            if applied != requested:
+                limited.append(LimitEvent(i, joint.name, "angle", requested, applied, "joint limit"))
+            table_ticks = joint.encoder_to_angle.inverse(applied)
+            motors += [
+                MotorCommand(m.node, m.channel, MotorMode.POSITION, target_ticks=int(round(m.sign * table_ticks)),
+                             max_duty=joint.max_duty)
+                for m in joint.motors
+            ]
+        return JointCommands(tuple(motors), tuple(limited))
+
+    def rates(self, rates_rad_s, current_angles_rad) -> JointCommands:
+        """Joint rates (teleop) -> PWM pulses. A joint at a limit is not driven further into it;
+        a zero rate brakes the joint so it holds."""
+        rates = self._vector(rates_rad_s, "joint rates")
+        angles = self._vector(current_angles_rad, "current joint angles")
+        motors, limited = [], []
+        for i, (joint, requested, angle) in enumerate(zip(self.joints, rates, angles)):
+            applied = float(np.clip(requested, -joint.max_rate, joint.max_rate))
+            reason = "rate limit"
+            if (applied > 0 and angle >= joint.max_angle) or (applied < 0 and angle <= joint.min_angle):
+                applied, reason = 0.0, "at joint limit"
+            if applied != requested:
+                limited.append(LimitEvent(i, joint.name, "rate", requested, applied, reason))
+            duty = applied / joint.rate_at_full_duty  # within max_duty: the config guarantees it
+            motors += [self._pulse(m, m.sign * duty) for m in joint.motors]
+        return JointCommands(tuple(motors), tuple(limited))
+
+    def _pulse(self, motor: MotorChannel, duty: float) -> MotorCommand:
+        if duty == 0.0:
+            return MotorCommand(motor.node, motor.channel, MotorMode.BRAKE)
+        return MotorCommand(motor.node, motor.channel, MotorMode.PWM_PULSE, duty=duty, pulse_ms=self.pulse_ms)
+
+    def all_motors(self, mode: MotorMode) -> JointCommands:
+        """Every motor in coast or brake."""
+        if mode not in (MotorMode.COAST, MotorMode.BRAKE):
+            raise ValueError(f"all_motors takes coast or brake, not {mode.value}")
+        return JointCommands(tuple(MotorCommand(m.node, m.channel, mode) for j in self.joints for m in j.motors))
+
+    # --- readings ---------------------------------------------------------------------------------
+
+    def encoder_vector(self, ticks_by_node) -> np.ndarray:
+        """Readings indexed [node - 1, channel] (as the bus reports them) -> the (12,) vector
+        [j0 primary, j0 antagonist, j1 primary, ...] of `Proprio.encoder_ticks`."""
+        ticks = np.asarray(ticks_by_node)
+        if ticks.shape != (NUM_LOCAL_UNITS, 2):
+            raise ValueError(f"encoder readings must have shape ({NUM_LOCAL_UNITS}, 2), got {ticks.shape}")
+        return np.array([ticks[m.node - 1, m.channel] for j in self.joints for m in j.motors], dtype=np.int32)
+
+    def encoder_angles(self, encoder_ticks) -> np.ndarray:
+        """(12,) ticks -> (6, 2) angle each encoder alone implies, rad: [:, 0] primary, [:, 1] antagonist."""
+        ticks = np.asarray(encoder_ticks, dtype=float)
+        if ticks.shape != (NUM_ENCODERS,):
+            raise ValueError(f"encoder ticks must have shape ({NUM_ENCODERS},), got {ticks.shape}")
+        pairs = ticks.reshape(NUM_JOINTS, 2)
+        return np.array([[j.encoder_to_angle(m.sign * t) for m, t in zip(j.motors, pair)]
+                         for j, pair in zip(self.joints, pairs)])
+
+    def joint_angles(self, encoder_ticks) -> np.ndarray:
+        """(12,) ticks -> (6,) joint angles, rad: the mean of both encoders, so one slack tendon's
+        encoder moves the estimate only half as far."""
+        return self.encoder_angles(encoder_ticks).mean(axis=1).astype(np.float32)
+
+    def _vector(self, values, what: str) -> np.ndarray:
+        v = np.asarray(values, dtype=float)
+        if v.shape != (NUM_JOINTS,):
+            raise ValueError(f"{what} must have shape ({NUM_JOINTS},), got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{what} must be finite, got {v.tolist()}")
+        return v
