@@ -1,0 +1,253 @@
+"""Pure-numpy backend of `panovine.sim.render`: vectorised ray casting, one ray per pixel centre.
+
+The scene becomes convex pieces of three kinds: boxes, finite cylinders and spheres. The tube is a chain
+of capsules: a cylinder per segment, a sphere at each end and at every node where it bends (a straight
+node is already covered by its two cylinders).
+
+Work is bounded by culling: each image is cut into TILE x TILE pixel tiles, each tile's rays fit in a
+cone, and a piece is intersected only with the rays of tiles whose cone meets its bounding sphere. All
+arithmetic runs in the camera frame, where a pixel's ray direction is (x, y, 1): the ray parameter is
+then the depth along the optical axis, the quantity GL clips against `near` and `far`. A ray takes the
+nearest surface it enters between near and far; surfaces it would leave (back faces) never count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from panovine.sim.render import (
+    AMBIENT,
+    CHECKER_DARK,
+    CHECKER_SIZE_M,
+    DIFFUSE,
+    SKY_RGB,
+    Primitive,
+    Renderer,
+    TubeSegments,
+    focal_length_px,
+    light_direction,
+)
+
+TILE = 16
+CANDIDATES_PER_CHUNK = 1 << 18  # rays x pieces evaluated at once: bounds temporary memory (~50 MB)
+BEND_NEEDS_SPHERE_COS = np.cos(np.deg2rad(1.0))
+_KINDS = ("box", "cylinder", "sphere")
+
+
+@dataclass
+class _Pieces:
+    """One kind of convex piece in world coordinates; unused fields are empty for a kind."""
+
+    kind: str
+    center: np.ndarray  # (P, 3)
+    rotation: np.ndarray  # (P, 3, 3) world from local: boxes (local axes as columns)
+    axis: np.ndarray  # (P, 3) unit: cylinders
+    extent: np.ndarray  # (P, 3) half extents (box) / (radius, half height, -) cylinder / (radius, -, -) sphere
+    color: np.ndarray  # (P, 3)
+    checker: np.ndarray  # (P,) bool
+
+    @property
+    def bounding_radius(self) -> np.ndarray:
+        if self.kind == "box":
+            return np.linalg.norm(self.extent, axis=1)
+        if self.kind == "cylinder":
+            return np.hypot(self.extent[:, 0], self.extent[:, 1])
+        return self.extent[:, 0]
+
+
+def _pieces(primitives: list[Primitive], tubes: list[TubeSegments]) -> list[_Pieces]:
+    rows: dict[str, list[tuple]] = {kind: [] for kind in _KINDS}
+    for p in primitives:
+        rotation, center = p.pose[:3, :3], p.pose[:3, 3]
+        axis = rotation[:, 2] / np.linalg.norm(rotation[:, 2])
+        extent = {"box": p.size, "cylinder": (p.size[0], p.size[2], 0.0), "sphere": (p.size[0], 0.0, 0.0)}[p.kind]
+        rows[p.kind].append((center, rotation, axis, extent, p.color, p.texture == "checker"))
+    for tube in tubes:
+        dirs, lengths = tube.directions, np.linalg.norm(tube.ends - tube.starts, axis=1)
+        for start, direction, length, color in zip(tube.starts, dirs, lengths, tube.colors):
+            rows["cylinder"].append((start + 0.5 * length * direction, np.eye(3), direction, (tube.radius, 0.5 * length, 0.0), color, False))
+        bent = np.flatnonzero(np.einsum("ij,ij->i", dirs[:-1], dirs[1:]) < BEND_NEEDS_SPHERE_COS) + 1
+        # A bent node takes the colour of the segment that starts there.
+        for node, color in [(0, tube.colors[0]), *((n, tube.colors[n]) for n in bent), (len(dirs), tube.colors[-1])]:
+            rows["sphere"].append((tube.points[node], np.eye(3), np.zeros(3), (tube.radius, 0.0, 0.0), color, False))
+    pieces = []
+    for kind, items in rows.items():
+        if items:
+            center, rotation, axis, extent, color, checker = (np.array(column) for column in zip(*items))
+            pieces.append(_Pieces(kind, center, rotation, axis, np.asarray(extent, float), color, checker.astype(bool)))
+    return pieces
+
+
+@dataclass(frozen=True)
+class _Tiles:
+    pixels: np.ndarray  # (T, TILE*TILE) flat pixel index per tile (edge tiles repeat their last pixel)
+    rays: np.ndarray  # (T, TILE*TILE, 3) camera-frame ray directions, z = 1
+    axis: np.ndarray  # (T, 3) unit cone axis
+    cos_half_angle: np.ndarray  # (T,)
+    sin_half_angle: np.ndarray  # (T,)
+    all_rays: np.ndarray  # (H*W, 3) camera-frame ray per pixel
+
+
+def _tiles(height: int, width: int, focal: float) -> _Tiles:
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+
+    def ray(row, col):
+        return np.stack(np.broadcast_arrays((col - cx) / focal, (row - cy) / focal, 1.0), axis=-1)
+
+    offsets = np.arange(TILE)
+    pixel_lists, axes, half_angles = [], [], []
+    for top in range(0, height, TILE):
+        rows = np.minimum(top + offsets, height - 1)
+        for left in range(0, width, TILE):
+            cols = np.minimum(left + offsets, width - 1)
+            pixel_lists.append((rows[:, None] * width + cols[None, :]).reshape(-1))
+            center = ray((rows[0] + rows[-1]) / 2, (cols[0] + cols[-1]) / 2)
+            center = center / np.linalg.norm(center)
+            corners = ray(np.array([rows[0], rows[0], rows[-1], rows[-1]]) + np.array([-0.5, -0.5, 0.5, 0.5]),
+                          np.array([cols[0], cols[-1], cols[0], cols[-1]]) + np.array([-0.5, 0.5, -0.5, 0.5]))
+            corners /= np.linalg.norm(corners, axis=1, keepdims=True)
+            axes.append(center)
+            half_angles.append(np.arccos(np.clip(corners @ center, -1, 1)).max() + 1e-3)
+    pixels = np.array(pixel_lists)
+    all_rays = ray(*np.divmod(np.arange(height * width), width))
+    half = np.array(half_angles)
+    return _Tiles(pixels, all_rays[pixels], np.array(axes), np.cos(half), np.sin(half), all_rays)
+
+
+def _cull(tiles: _Tiles, centers_cam: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(V, T, P) bool: the bounding sphere of piece p (centre in camera v's frame) may meet tile t's cone."""
+    distance = np.linalg.norm(centers_cam, axis=-1)  # (V, P)
+    sin_b = np.clip(radius[None] / np.maximum(distance, 1e-12), 0.0, 1.0)
+    cos_b = np.sqrt(1.0 - sin_b**2)
+    cos_angle = np.einsum("tk,vpk->vtp", tiles.axis, centers_cam) / np.maximum(distance, 1e-12)[:, None, :]
+    # angle <= half_angle + asin(r / d)  <=>  cos(angle) >= cos(half_angle + asin(r / d))  (while the sum < pi)
+    cos_limit = tiles.cos_half_angle[None, :, None] * cos_b[:, None] - tiles.sin_half_angle[None, :, None] * sin_b[:, None]
+    return (cos_angle >= cos_limit) | (distance <= radius[None])[:, None, :]
+
+
+def _entry(near_t, far_t, near: float, far: float) -> np.ndarray:
+    """The entry parameter of a ray into a convex piece given its [near_t, far_t] overlap; inf if none."""
+    hit = (near_t <= far_t) & (near_t >= near) & (near_t <= far)
+    return np.where(hit, near_t, np.inf)
+
+
+def _slab(origin, direction, half):
+    """Parameters where a ray crosses the planes -half and +half of one axis (entry first)."""
+    safe = np.where(np.abs(direction) < 1e-12, 1e-12, direction)
+    t1, t2 = (-half - origin) / safe, (half - origin) / safe
+    return np.minimum(t1, t2), np.maximum(t1, t2)
+
+
+def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, near, far) -> np.ndarray:
+    """Entry depth (K, R) of R rays (K, R, 3) into piece `index` (K,), for K (camera, tile, piece) pairs.
+    origin_rel: camera origin minus piece centre, in the camera frame (K, 3); rotation_cam: camera from
+    world (K, 3, 3)."""
+    if pieces.kind == "box":
+        local_from_cam = np.einsum("kji,kjl->kil", pieces.rotation[index], rotation_cam.transpose(0, 2, 1))
+        origin = np.einsum("kij,kj->ki", local_from_cam, origin_rel)
+        direction = np.einsum("kij,krj->kri", local_from_cam, rays)
+        lo, hi = _slab(origin[:, None, :], direction, pieces.extent[index][:, None, :])
+        return _entry(lo.max(axis=-1), hi.min(axis=-1), near, far)
+
+    dd = np.einsum("krj,krj->kr", rays, rays)
+    od = np.einsum("krj,kj->kr", rays, origin_rel)
+    oo = np.einsum("kj,kj->k", origin_rel, origin_rel)[:, None]
+    radius = pieces.extent[index, 0][:, None]
+    if pieces.kind == "sphere":
+        disc = od**2 - dd * (oo - radius**2)
+        t0 = (-od - np.sqrt(np.maximum(disc, 0.0))) / dd
+        return np.where(disc >= 0, _entry(t0, t0, near, far), np.inf)
+
+    axis = np.einsum("kij,kj->ki", rotation_cam, pieces.axis[index])
+    da = np.einsum("krj,kj->kr", rays, axis)
+    oa = np.einsum("kj,kj->k", origin_rel, axis)[:, None]
+    a = dd - da**2
+    b = od - oa * da
+    c = oo - oa**2 - radius**2
+    disc = b**2 - a * c
+    parallel = a < 1e-12
+    root = np.sqrt(np.maximum(disc, 0.0))
+    safe_a = np.where(parallel, 1.0, a)
+    inside_axis = c < 0  # for a ray parallel to the axis: inside the infinite cylinder or never
+    side_lo = np.where(parallel, np.where(inside_axis, -np.inf, np.inf), (-b - root) / safe_a)
+    side_hi = np.where(parallel, np.where(inside_axis, np.inf, -np.inf), (-b + root) / safe_a)
+    side_lo = np.where(disc >= 0, side_lo, np.inf)
+    cap_lo, cap_hi = _slab(oa, da, pieces.extent[index, 1][:, None])
+    return _entry(np.maximum(side_lo, cap_lo), np.minimum(side_hi, cap_hi), near, far)
+
+
+def _normals(pieces: _Pieces, index: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World-frame outward normals at surface points of pieces `index`."""
+    rel = points - pieces.center[index]
+    if pieces.kind == "sphere":
+        n = rel
+    elif pieces.kind == "box":
+        rotation = pieces.rotation[index]
+        local = np.einsum("nji,nj->ni", rotation, rel)
+        face = np.argmax(np.abs(local) / pieces.extent[index], axis=1)
+        rows = np.arange(len(index))
+        n = rotation[rows, :, face] * np.sign(local[rows, face])[:, None]
+    else:
+        axis = pieces.axis[index]
+        along = np.einsum("ni,ni->n", rel, axis)
+        radial = rel - along[:, None] * axis
+        radius, half = pieces.extent[index, 0], pieces.extent[index, 1]
+        on_cap = np.abs(along) / half > np.linalg.norm(radial, axis=1) / radius
+        n = np.where(on_cap[:, None], np.sign(along)[:, None] * axis, radial)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def shade(color: np.ndarray, normal: np.ndarray, position: np.ndarray, checker: np.ndarray) -> np.ndarray:
+    """RGB 0..1 of surface points: the formula of the GL fragment shader."""
+    cell = np.floor((position - normal * 1e-3) / CHECKER_SIZE_M)
+    dark = np.mod(cell.sum(axis=1), 2.0) * checker
+    light = AMBIENT + DIFFUSE * (0.5 + 0.5 * (normal @ light_direction()))
+    return color * (1.0 + (CHECKER_DARK - 1.0) * dark)[:, None] * light[:, None]
+
+
+class NumpyRenderer(Renderer):
+    backend = "numpy"
+
+    def __init__(self, height: int, width: int, near: float, far: float) -> None:
+        super().__init__(height, width, near, far)
+        self._tiles_for_hfov: dict[float, _Tiles] = {}
+
+    def _tiles(self, hfov_deg: float) -> _Tiles:
+        if hfov_deg not in self._tiles_for_hfov:
+            self._tiles_for_hfov[hfov_deg] = _tiles(self.height, self.width, focal_length_px(self.width, hfov_deg))
+        return self._tiles_for_hfov[hfov_deg]
+
+    def _render_views(self, primitives, tubes, world_from_camera, hfov_deg) -> np.ndarray:
+        tiles = self._tiles(hfov_deg)
+        views, pixels_per_view = len(world_from_camera), self.height * self.width
+        camera_from_world = world_from_camera[:, :3, :3].transpose(0, 2, 1)
+        origins = world_from_camera[:, :3, 3]
+        depth = np.full(views * pixels_per_view, np.inf)
+        hits = []  # per kind: (ray, depth, piece) of every entry found
+        pieces = _pieces(primitives, tubes)
+        for kind_pieces in pieces:
+            rel_cam = np.einsum("vij,vpj->vpi", camera_from_world, origins[:, None] - kind_pieces.center[None])
+            view, tile, piece = np.nonzero(_cull(tiles, -rel_cam, kind_pieces.bounding_radius))
+            per_chunk = max(1, CANDIDATES_PER_CHUNK // tiles.pixels.shape[1])
+            for start in range(0, len(view), per_chunk):
+                v, t, p = (a[start : start + per_chunk] for a in (view, tile, piece))
+                entry = _intersect(kind_pieces, p, rel_cam[v, p], camera_from_world[v], tiles.rays[t], self.near, self.far)
+                k, r = np.nonzero(np.isfinite(entry))
+                ray = v[k] * pixels_per_view + tiles.pixels[t[k], r]
+                hits.append((kind_pieces, ray, entry[k, r], p[k]))
+        for _, ray, entry, _ in hits:
+            np.minimum.at(depth, ray, entry)
+
+        image = np.tile(np.asarray(SKY_RGB, float), (views * pixels_per_view, 1))
+        for kind_pieces, ray, entry, piece in hits:
+            won = entry == depth[ray]
+            ray, entry, piece = ray[won], entry[won], piece[won]
+            view = ray // pixels_per_view
+            direction = np.einsum("nji,nj->ni", camera_from_world[view], tiles.all_rays[ray % pixels_per_view])
+            points = origins[view] + entry[:, None] * direction
+            normals = _normals(kind_pieces, piece, points)
+            image[ray] = shade(kind_pieces.color[piece], normals, points, kind_pieces.checker[piece])
+        rgb = np.rint(np.clip(image, 0.0, 1.0) * 255).astype(np.uint8)
+        return rgb.reshape(views, self.height, self.width, 3)
