@@ -2,8 +2,9 @@
 
 Setpoint: kPa -> command volts (regulator's input scale) -> lead PWM counts (the lead's filtered and
 amplified PWM reaches `full_scale_volts` at `full_scale_counts`). Feedback: lead ADC counts -> monitor
-volts -> kPa. The bus client sends `PressureScale.setpoint(kpa).counts` in PRESSURE_SETPOINT and turns
-the snapshot's ADC reading into kPa with `feedback_kpa`.
+volts -> kPa. The packet spec carries millivolts both ways (PRESSURE_SETPOINT.setpoint_mv,
+BUS_SNAPSHOT.pressure_feedback_mv): the bus client sends `setpoint(kpa).millivolts` and reads
+`monitor_kpa(feedback_mv / 1000)`; the counts are for the lead's side of the same scale.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ class PressureSetpoint:
     volts: float  # at the regulator's command input
     counts: int  # lead PWM value
     clamped: bool  # the request was outside [lowest commandable, max_kpa]
+
+    @property
+    def millivolts(self) -> int:
+        return round(self.volts * 1000)
 
     def message(self) -> str:
         return f"pressure {self.requested_kpa:.1f} kPa limited to {self.kpa:.1f} kPa"
@@ -70,7 +75,11 @@ class PressureScale:
 
     def feedback_kpa(self, adc_counts: float) -> float:
         """Lead ADC counts of the regulator's monitor output -> kPa."""
-        return self.config.monitor_volts_to_kpa(_counts_to_volts(adc_counts, self.config.feedback_adc))
+        return self.monitor_kpa(_counts_to_volts(adc_counts, self.config.feedback_adc))
+
+    def monitor_kpa(self, volts: float) -> float:
+        """Regulator monitor output, V -> kPa."""
+        return self.config.monitor_volts_to_kpa(volts)
 
     def feedback_counts(self, kpa: float) -> int:
         """The ADC reading a monitor output at kpa gives (the simulated lead produces it)."""

@@ -31,6 +31,7 @@ def test_setpoint_chain():
     assert sp.volts == pytest.approx(20.0 / 206.84 * 10, abs=10 / 4095)
     assert sp.counts == round(20.0 / 206.84 * 4095)
     assert sp.kpa == pytest.approx(20.0, abs=KPA_PER_COUNT / 2) and not sp.clamped
+    assert sp.millivolts == round(sp.volts * 1000)  # what PRESSURE_SETPOINT carries
 
 
 @given(st.floats(0.0, 35.0))
@@ -57,6 +58,7 @@ def test_feedback_counts_to_kpa():
     scale = PressureScale(CONFIG)
     assert scale.feedback_kpa(4095) == pytest.approx(206.84)
     assert scale.feedback_kpa(0) == 0.0
+    assert scale.monitor_kpa(5.0) == pytest.approx(103.42)  # BUS_SNAPSHOT's feedback, in volts
     for kpa in (0.0, 3.3, 14.0, 35.0):
         assert scale.feedback_kpa(scale.feedback_counts(kpa)) == pytest.approx(kpa, abs=KPA_PER_COUNT / 2)
 
