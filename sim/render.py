@@ -21,8 +21,10 @@ Cameras on the body: a camera sits on the surface of the tube that carries it, s
 tube from the inside. Two rules together guarantee it: only surfaces that a ray enters from outside are
 drawn (back faces are culled; the ray caster takes entry points only), and any camera found inside a tube,
 or closer than `CAMERA_CLEARANCE_M` to its surface, is first moved out along the surface normal to that
-clearance. Surfaces nearer than `near` (default 2 cm, measured along the optical axis) are clipped, so the
-fabric right next to a lens does not fill the view.
+clearance. Nothing in front of a lens is clipped away (only surfaces nearer than MIN_DEPTH_M = 0.1 mm):
+a ray that meets the body right next to the lens sees the body, not the scene behind it. `near` (2 cm
+by default) only sets the GL depth buffer's range: surfaces nearer than it are kept but share the
+nearest depth, so GL orders them by drawing order (scene before bodies) where numpy orders them truly.
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ LIGHT_TOWARDS = (0.35, 0.22, 1.0)  # direction from a surface towards the light 
 CHECKER_SIZE_M = 0.25
 CHECKER_DARK = 0.55  # brightness factor of the dark checker squares
 CAMERA_CLEARANCE_M = 0.002
+TUBE_MERGE_TURN_DEG = 2.0
+MIN_DEPTH_M = 1e-4
 
 
 def light_direction() -> np.ndarray:
@@ -149,15 +153,30 @@ class TubeSegments:
 
 
 def tube_segments(tube: Tube) -> TubeSegments | None:
-    """Drops segments shorter than 0.1 mm (coincident nodes, e.g. at the base); None if nothing is left."""
+    """The tube as both backends draw it; None if it has no length.
+
+    Segments shorter than 0.1 mm (coincident nodes, e.g. at the base) are dropped. Runs of segments of
+    one colour are merged into chords while the body turns by less than TUBE_MERGE_TURN_DEG along them:
+    the physics keeps a node every few cm, but straight stretches need no vertices, and a merged chord
+    strays from the arc by at most length x turn / 8 (4 mm over a metre at 2 degrees)."""
     lengths = np.linalg.norm(np.diff(tube.points, axis=0), axis=1)
     keep = lengths > 1e-4
     if not keep.any():
         return None
-    # A kept segment starts where the previous kept one ended, so dropped ones leave no gap.
-    ends = tube.points[1:][keep]
-    starts = np.vstack([tube.points[:1], ends[:-1]])
-    return TubeSegments(starts, ends, float(tube.radius), tube.colors[keep])
+    points = np.vstack([tube.points[:1], tube.points[1:][keep]])
+    colors = tube.colors[keep]
+    directions = np.diff(points, axis=0)
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    turn = np.arccos(np.clip(np.einsum("ij,ij->i", directions[:-1], directions[1:]), -1.0, 1.0))
+    # Interior node i+1 stays when the accumulated turn crosses a multiple of the limit, or the colour changes.
+    turn_steps = np.floor(np.cumsum(turn) / np.deg2rad(TUBE_MERGE_TURN_DEG))
+    crosses = np.diff(np.concatenate([[0.0], turn_steps])) > 0
+    recolored = np.any(colors[1:] != colors[:-1], axis=1)
+    node_kept = np.concatenate([[True], crosses | recolored, [True]])
+    kept = points[node_kept]
+    # A merged chord takes the colour of its first original segment (all of the run share it).
+    chord_colors = colors[np.flatnonzero(node_kept)[:-1]]
+    return TubeSegments(kept[:-1], kept[1:], float(tube.radius), chord_colors)
 
 
 def _closest_points_on_segments(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:

@@ -3,7 +3,10 @@
 Scene geometry is flattened on the CPU into one world-space triangle list per frame (positions, normals,
 colours, checker flag). Each draw instance is one camera: the vertex shader projects with that camera's
 matrix, then squeezes the result into the camera's tile of an atlas framebuffer; four user clip planes
-(gl_ClipDistance) cut every triangle at the tile's border, so no view leaks into its neighbour.
+(gl_ClipDistance) cut every triangle at the tile's border, so no view leaks into its neighbour. Two more
+clip at `far` and at MIN_DEPTH_M; the `near` plane only scales the depth buffer: with depth clamping on,
+a surface nearer than `near` is drawn at the nearest depth instead of being clipped away (see
+`panovine.sim.render`).
 
 The projection keeps OpenCV's +y-down image axis as GL's +y: row 0 of the framebuffer (GL's bottom row)
 is then image row 0 and the readback needs no flip. That mirror reverses the on-screen winding, so the
@@ -19,6 +22,7 @@ from panovine.sim.render import (
     CHECKER_DARK,
     CHECKER_SIZE_M,
     DIFFUSE,
+    MIN_DEPTH_M,
     SKY_RGB,
     Primitive,
     Renderer,
@@ -27,11 +31,14 @@ from panovine.sim.render import (
     light_direction,
 )
 
-CYLINDER_SIDES = 24
-SPHERE_RINGS, SPHERE_SIDES = 12, 24
-TUBE_SIDES = 16
-TUBE_END_RINGS, TUBE_END_SIDES = 6, TUBE_SIDES
+# Tessellation: llvmpipe's cost grows with triangles x cameras, so meshes are as coarse as still reads
+# round at 320x240 (smooth normals hide the facets).
+CYLINDER_SIDES = 20
+SPHERE_RINGS, SPHERE_SIDES = 10, 20
+TUBE_SIDES = 12
+TUBE_END_RINGS = 4  # latitude rings of the hemispherical ends, pole to rim
 _GL_CLIP_DISTANCE0 = 0x3000
+_GL_DEPTH_CLAMP = 0x864F
 
 _VERTEX_SHADER = """
 #version 330
@@ -42,17 +49,20 @@ in float in_checker;
 in mat4 in_clip_from_world;  // per instance (camera)
 in vec2 in_tile_center;      // per instance, atlas NDC
 uniform vec2 tile_scale;
+uniform float far;
 out vec3 v_position;
 out vec3 v_normal;
 out vec3 v_color;
 out float v_checker;
-out float gl_ClipDistance[4];
+out float gl_ClipDistance[6];
 void main() {
-    vec4 clip = in_clip_from_world * vec4(in_position, 1.0);
+    vec4 clip = in_clip_from_world * vec4(in_position, 1.0);  // clip.w is the depth along the optical axis
     gl_ClipDistance[0] = clip.w + clip.x;
     gl_ClipDistance[1] = clip.w - clip.x;
     gl_ClipDistance[2] = clip.w + clip.y;
     gl_ClipDistance[3] = clip.w - clip.y;
+    gl_ClipDistance[4] = far - clip.w;
+    gl_ClipDistance[5] = clip.w - MIN_DEPTH;
     gl_Position = vec4(clip.xy * tile_scale + in_tile_center * clip.w, clip.zw);
     v_position = in_position;
     v_normal = in_normal;
@@ -83,7 +93,7 @@ void main() {
 def _with_shading_constants(source: str) -> str:
     """The shader with the shared shading constants defined after its #version line."""
     version, body = source.strip().split("\n", 1)
-    constants = {"CHECKER_SIZE": CHECKER_SIZE_M, "CHECKER_DARK": CHECKER_DARK, "AMBIENT": AMBIENT, "DIFFUSE": DIFFUSE}
+    constants = {"MIN_DEPTH": MIN_DEPTH_M, "CHECKER_SIZE": CHECKER_SIZE_M, "CHECKER_DARK": CHECKER_DARK, "AMBIENT": AMBIENT, "DIFFUSE": DIFFUSE}
     defines = "".join(f"#define {name} {value:.6f}\n" for name, value in constants.items())
     return f"{version}\n{defines}{body}"
 
@@ -152,7 +162,6 @@ def unit_sphere(rings: int = SPHERE_RINGS, sides: int = SPHERE_SIDES) -> tuple[n
 
 
 _UNIT_MESHES = {"box": unit_box(), "cylinder": unit_cylinder(), "sphere": unit_sphere()}
-_TUBE_END = unit_sphere(TUBE_END_RINGS, TUBE_END_SIDES)
 
 
 class _Mesh:
@@ -186,9 +195,12 @@ class _Mesh:
         )
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        vertices = np.concatenate(
-            [np.column_stack([p, n, c, k]) for p, n, c, k, _ in self.parts]
-        ).astype(np.float32)
+        vertices = np.empty((self.vertex_count, 10), np.float32)
+        start = 0
+        for positions, normals, colors, checker, _ in self.parts:
+            rows = vertices[start : start + len(positions)]
+            rows[:, 0:3], rows[:, 3:6], rows[:, 6:9], rows[:, 9] = positions, normals, colors, checker
+            start += len(positions)
         indices = np.concatenate([t for *_, t in self.parts]).astype(np.uint32)
         return vertices, indices
 
@@ -261,10 +273,23 @@ def _add_tube(mesh: _Mesh, tube: TubeSegments) -> None:
         np.zeros(count * per),
         triangles,
     )
-    # Round ends, as on the capsule the ray caster uses.
-    ends = np.tile(np.eye(4), (2, 1, 1))
-    ends[:, :3, 3] = points[[0, -1]]
-    mesh.add_instances(_TUBE_END, ends, np.full((2, 3), tube.radius), tube.colors[[0, -1]], np.zeros(2))
+    # Round ends, as on the capsules the ray caster uses, built on the end rings so no crack opens.
+    _add_end_cap(mesh, points[-1], segment_dirs[-1], radial[-1], tube.radius, tube.colors[-1], flip=False)
+    _add_end_cap(mesh, points[0], -segment_dirs[0], radial[0], tube.radius, tube.colors[0], flip=True)
+
+
+def _add_end_cap(mesh: _Mesh, center, outward, rim_radial, radius: float, color, flip: bool) -> None:
+    """A hemisphere over an end ring. Ring vertices run counter-clockwise about the body's direction, so
+    the base end (outward = -direction) needs its winding flipped."""
+    sides = len(rim_radial)
+    polar = 0.5 * np.pi * np.arange(TUBE_END_RINGS + 1) / TUBE_END_RINGS  # 0 at the pole, pi/2 at the rim
+    directions = np.cos(polar)[:, None, None] * outward + np.sin(polar)[:, None, None] * rim_radial[None]
+    directions = directions.reshape(-1, 3)
+    triangles = np.concatenate([_ring_quads((j + 1) * sides, j * sides, sides) for j in range(TUBE_END_RINGS)])
+    if flip:
+        triangles = triangles[:, [0, 2, 1]]
+    count = len(directions)
+    mesh.add(center + radius * directions, directions, np.tile(color, (count, 1)), np.zeros(count), triangles)
 
 
 def scene_mesh(primitives: list[Primitive], tubes: list[TubeSegments]) -> tuple[np.ndarray, np.ndarray]:
@@ -332,8 +357,10 @@ class GLRenderer(Renderer):
             self.program["light_towards"].value = tuple(light_direction())
             self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
             self.ctx.front_face = "cw"
-            for plane in range(4):
+            for plane in range(6):
                 self.ctx.enable_direct(_GL_CLIP_DISTANCE0 + plane)
+            self.ctx.enable_direct(_GL_DEPTH_CLAMP)
+            self.program["far"].value = self.far
             self._vertices, self._indices, self._instances = (_GrowingBuffer(self.ctx) for _ in range(3))
             self._vao = None
             self._framebuffer = None

@@ -7,8 +7,8 @@ node is already covered by its two cylinders).
 Work is bounded by culling: each image is cut into TILE x TILE pixel tiles, each tile's rays fit in a
 cone, and a piece is intersected only with the rays of tiles whose cone meets its bounding sphere. All
 arithmetic runs in the camera frame, where a pixel's ray direction is (x, y, 1): the ray parameter is
-then the depth along the optical axis, the quantity GL clips against `near` and `far`. A ray takes the
-nearest surface it enters between near and far; surfaces it would leave (back faces) never count.
+then the depth along the optical axis, the quantity GL clips against. A ray takes the nearest surface it
+enters between MIN_DEPTH_M and `far`; surfaces it would leave (back faces) never count.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from panovine.sim.render import (
     CHECKER_DARK,
     CHECKER_SIZE_M,
     DIFFUSE,
+    MIN_DEPTH_M,
     SKY_RGB,
     Primitive,
     Renderer,
@@ -127,10 +128,11 @@ def _cull(tiles: _Tiles, centers_cam: np.ndarray, radius: np.ndarray) -> np.ndar
     return (cos_angle >= cos_limit) | (distance <= radius[None])[:, None, :]
 
 
-def _entry(near_t, far_t, near: float, far: float) -> np.ndarray:
-    """The entry parameter of a ray into a convex piece given its [near_t, far_t] overlap; inf if none."""
-    hit = (near_t <= far_t) & (near_t >= near) & (near_t <= far)
-    return np.where(hit, near_t, np.inf)
+def _entry(enter_t, exit_t, far: float) -> np.ndarray:
+    """The depth at which rays enter a convex piece, given where they are inside it (enter_t..exit_t);
+    inf where they miss it, start inside it, or enter beyond `far`."""
+    hit = (enter_t <= exit_t) & (enter_t >= MIN_DEPTH_M) & (enter_t <= far)
+    return np.where(hit, enter_t, np.inf)
 
 
 def _slab(origin, direction, half):
@@ -140,7 +142,7 @@ def _slab(origin, direction, half):
     return np.minimum(t1, t2), np.maximum(t1, t2)
 
 
-def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, near, far) -> np.ndarray:
+def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, far) -> np.ndarray:
     """Entry depth (K, R) of R rays (K, R, 3) into piece `index` (K,), for K (camera, tile, piece) pairs.
     origin_rel: camera origin minus piece centre, in the camera frame (K, 3); rotation_cam: camera from
     world (K, 3, 3)."""
@@ -149,7 +151,7 @@ def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, near, far
         origin = np.einsum("kij,kj->ki", local_from_cam, origin_rel)
         direction = np.einsum("kij,krj->kri", local_from_cam, rays)
         lo, hi = _slab(origin[:, None, :], direction, pieces.extent[index][:, None, :])
-        return _entry(lo.max(axis=-1), hi.min(axis=-1), near, far)
+        return _entry(lo.max(axis=-1), hi.min(axis=-1), far)
 
     dd = np.einsum("krj,krj->kr", rays, rays)
     od = np.einsum("krj,kj->kr", rays, origin_rel)
@@ -158,7 +160,7 @@ def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, near, far
     if pieces.kind == "sphere":
         disc = od**2 - dd * (oo - radius**2)
         t0 = (-od - np.sqrt(np.maximum(disc, 0.0))) / dd
-        return np.where(disc >= 0, _entry(t0, t0, near, far), np.inf)
+        return np.where(disc >= 0, _entry(t0, t0, far), np.inf)
 
     axis = np.einsum("kij,kj->ki", rotation_cam, pieces.axis[index])
     da = np.einsum("krj,kj->kr", rays, axis)
@@ -175,7 +177,7 @@ def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, near, far
     side_hi = np.where(parallel, np.where(inside_axis, np.inf, -np.inf), (-b + root) / safe_a)
     side_lo = np.where(disc >= 0, side_lo, np.inf)
     cap_lo, cap_hi = _slab(oa, da, pieces.extent[index, 1][:, None])
-    return _entry(np.maximum(side_lo, cap_lo), np.minimum(side_hi, cap_hi), near, far)
+    return _entry(np.maximum(side_lo, cap_lo), np.minimum(side_hi, cap_hi), far)
 
 
 def _normals(pieces: _Pieces, index: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -233,7 +235,7 @@ class NumpyRenderer(Renderer):
             per_chunk = max(1, CANDIDATES_PER_CHUNK // tiles.pixels.shape[1])
             for start in range(0, len(view), per_chunk):
                 v, t, p = (a[start : start + per_chunk] for a in (view, tile, piece))
-                entry = _intersect(kind_pieces, p, rel_cam[v, p], camera_from_world[v], tiles.rays[t], self.near, self.far)
+                entry = _intersect(kind_pieces, p, rel_cam[v, p], camera_from_world[v], tiles.rays[t], self.far)
                 k, r = np.nonzero(np.isfinite(entry))
                 ray = v[k] * pixels_per_view + tiles.pixels[t[k], r]
                 hits.append((kind_pieces, ray, entry[k, r], p[k]))
