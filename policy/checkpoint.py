@@ -3,7 +3,7 @@
     config.json              format/version, the full PolicyConfig, cameras, image size, rates, progress
     model.safetensors        the trained weights, normaliser statistics included (buffers)
     ema.safetensors          the EMA weights (what evaluation and deployment use by default)
-    train_state.safetensors  optimiser moments and RNG state, for --resume
+    train_state.safetensors  optimiser moments, for --resume
     train_state.json         optimiser hyper-parameters (param groups) and non-tensor state
 
 A checkpoint is rebuilt from config.json alone (no class paths, no pretrained download) and is written
@@ -121,9 +121,6 @@ def save_checkpoint(
             save_file(_state_dict(ema_policy), staging / "ema.safetensors", metadata={"format": FORMAT})
         if optimizer is not None:
             tensors, plain = _optimizer_to_files(optimizer)
-            tensors["rng.torch"] = torch.get_rng_state()
-            if torch.cuda.is_available():
-                tensors["rng.cuda"] = torch.cuda.get_rng_state()
             save_file(tensors, staging / "train_state.safetensors")
             (staging / "train_state.json").write_text(json.dumps(plain) + "\n")
         old = path.with_name(f".{path.name}.old")
@@ -173,11 +170,9 @@ def load_policy(path: Path, device: str | torch.device = "cpu", use_ema: bool = 
 
 
 def load_train_state(path: Path, optimizer: torch.optim.Optimizer) -> None:
-    """Restore optimiser moments and the RNG state saved next to the weights."""
+    """Restore the optimiser moments saved next to the weights (training reseeds per epoch, so no RNG
+    state is needed to continue exactly)."""
     path = Path(path)
     tensors = load_file(str(path / "train_state.safetensors"))
     plain = json.loads((path / "train_state.json").read_text())
     optimizer.load_state_dict(_optimizer_from_files(tensors, plain))
-    torch.set_rng_state(tensors["rng.torch"])
-    if "rng.cuda" in tensors and torch.cuda.is_available():
-        torch.cuda.set_rng_state(tensors["rng.cuda"])

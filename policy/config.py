@@ -29,7 +29,6 @@ class EncoderConfig:
     weights_file: str | None = None  # local weights for offline machines; None = the Hugging Face hub
     image_size: int | None = None  # square input size; None = the encoder's pretrained input size
     model_kwargs: dict = field(default_factory=dict)  # passed to timm.create_model (shapes a tiny ViT)
-    grad_checkpointing: bool = False
 
 
 @dataclass(frozen=True)
@@ -42,6 +41,7 @@ class ModelConfig:
     attn_dropout: float = 0.1
     camera_embedding: bool = True  # learned per-camera embedding added to each view token
     mask_unrevealed: bool = False  # cross-attention ignores cameras that are not yet everted
+    grad_checkpointing: bool = False  # recompute encoder and decoder activations in backward (GPU memory)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
 
 
@@ -82,7 +82,7 @@ class DataConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     epochs: int = 500
-    max_steps: int | None = None  # stop early after this many optimiser steps (smoke runs)
+    max_steps: int | None = None  # stop after this many optimiser steps; the LR schedule still spans all epochs
     batch_size: int = 32
     lr: float = 3e-4
     backbone_lr: float = 3e-5
@@ -266,6 +266,14 @@ def load_config(preset: str | Path = "paper", overrides: typing.Sequence[str] = 
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML ({err})") from None
+    for assignment in overrides:
+        apply_override(data, assignment)
+    return from_dict(PolicyConfig, data)
+
+
+def with_overrides(config: PolicyConfig, overrides: typing.Sequence[str]) -> PolicyConfig:
+    """`config` with `key=value` overrides applied and validated again."""
+    data = config.to_dict()
     for assignment in overrides:
         apply_override(data, assignment)
     return from_dict(PolicyConfig, data)

@@ -123,7 +123,7 @@ class DiffusionPolicy(nn.Module):
         width = model.emb_dim
 
         self.backbone, input_size, mean, std = create_backbone(model.encoder, load_pretrained)
-        if model.encoder.grad_checkpointing:
+        if model.grad_checkpointing:
             self.backbone.set_grad_checkpointing(True)
         self.images = ImagePipeline(input_size, mean, std, config.augment)
         self.view_proj = nn.Linear(self.backbone.num_features, width)
@@ -150,7 +150,7 @@ class DiffusionPolicy(nn.Module):
 
         self.scheduler = make_scheduler(config.diffusion)
         self.scheduler.set_timesteps(config.diffusion.inference_steps)
-        self._grad_checkpointing = model.encoder.grad_checkpointing
+        self._grad_checkpointing = model.grad_checkpointing
 
     # --- observation encoding -------------------------------------------------------------------
     def encode_frames(self, frames: torch.Tensor, keep: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:

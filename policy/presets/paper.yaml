@@ -10,13 +10,13 @@ model:
   attn_dropout: 0.1
   camera_embedding: true
   mask_unrevealed: false
+  grad_checkpointing: false
   encoder:
     name: vit_base_patch16_clip_224.openai
     pretrained: true
     weights_file: null
     image_size: null          # the encoder's own: 224
     model_kwargs: {}
-    grad_checkpointing: false
 diffusion:
   train_steps: 50
   inference_steps: 16

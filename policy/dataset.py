@@ -1,0 +1,244 @@
+"""Training windows over a demonstration store, steering/growth rebalancing, and the data loaders.
+
+A window is anchored at every recorded frame i (15 Hz) of an episode [start, end): its observations are
+the frames i - (T_o - 1) * stride, ..., i - stride, i and its actions are the commands recorded at
+i, i + stride, ..., i + (T_p - 1) * stride (stride 3: the policy runs at 5 Hz). Indices past an episode
+edge repeat the edge frame (padding), so every frame anchors a window and the robot's first
+observation and the final hold are both learned. Train and validation sets are split by episode.
+
+Rebalancing: a window is "steering" when some joint target moves by more than `steering_threshold`
+over its action horizon, else "growth". The training sampler draws each sample from the steering pool
+with probability `rebalance_ratio` (with replacement inside each pool); `None` is a plain shuffle.
+Validation is never rebalanced.
+
+Loading: the store's low-dimensional arrays (a few floats per frame) are read once; frames are read and
+JPEG-decoded per sample in the DataLoader workers, each of which opens its own `EpisodeStore` on first
+use. Samples are uint8; resizing, augmentation and normalisation happen batched on the training device
+(`images.ImagePipeline`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from panovine.episodes import EpisodeInfo, EpisodeStore, StoreError
+
+from .config import DataConfig, ModelConfig, PolicyConfig
+from .model import PolicyError
+
+
+def window_indices(start: int, end: int, obs_history: int, action_horizon: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices of every window anchored in episode rows [start, end): (L, T_o) and (L, T_p)."""
+    anchors = np.arange(start, end)[:, None]
+    obs = anchors + stride * np.arange(-(obs_history - 1), 1)[None, :]
+    actions = anchors + stride * np.arange(action_horizon)[None, :]
+    return np.clip(obs, start, end - 1), np.clip(actions, start, end - 1)
+
+
+def is_steering(action_windows: np.ndarray, threshold: float) -> np.ndarray:
+    """(W, T_p, 7) absolute actions -> (W,) bool: does any joint target move more than `threshold`?"""
+    joints = action_windows[..., 1:]
+    span = joints.max(axis=1) - joints.min(axis=1)
+    return (span > threshold).any(axis=-1)
+
+
+@dataclass(frozen=True)
+class Windows:
+    obs_rows: np.ndarray  # (W, T_o) store rows of the observations
+    action_rows: np.ndarray  # (W, T_p) store rows of the actions
+    episode: np.ndarray  # (W,) episode index in the store
+    steering: np.ndarray  # (W,) bool
+
+    def __len__(self) -> int:
+        return len(self.episode)
+
+
+def make_windows(episodes: list[EpisodeInfo], selected: list[int], actions: np.ndarray, model: ModelConfig, data: DataConfig) -> Windows:
+    obs_parts, action_parts, episode_parts = [], [], []
+    for e in selected:
+        obs, act = window_indices(episodes[e].start, episodes[e].end, model.obs_history, model.action_horizon, data.frame_stride)
+        obs_parts.append(obs)
+        action_parts.append(act)
+        episode_parts.append(np.full(len(obs), e))
+    if not selected:
+        empty = np.zeros((0, model.obs_history), np.int64)
+        return Windows(empty, np.zeros((0, model.action_horizon), np.int64), np.zeros(0, np.int64), np.zeros(0, bool))
+    action_rows = np.concatenate(action_parts)
+    return Windows(
+        obs_rows=np.concatenate(obs_parts),
+        action_rows=action_rows,
+        episode=np.concatenate(episode_parts),
+        steering=is_steering(actions[action_rows], data.steering_threshold),
+    )
+
+
+def split_episodes(episodes: list[EpisodeInfo], data: DataConfig, seed: int) -> tuple[list[int], list[int]]:
+    """(train, validation) episode indices; validation gets round(val_fraction * n) episodes, at least
+    one when val_fraction > 0 and there are two or more."""
+    eligible = [i for i, ep in enumerate(episodes) if ep.success or not data.only_successful]
+    if not eligible:
+        raise PolicyError("no episodes to train on" + (" (none succeeded; data.only_successful=false uses them all)" if episodes else ""))
+    order = np.random.default_rng(seed).permutation(eligible).tolist()
+    n_val = 0
+    if data.val_fraction > 0 and len(order) >= 2:
+        n_val = min(len(order) - 1, max(1, round(data.val_fraction * len(order))))
+    return sorted(order[n_val:]), sorted(order[:n_val])
+
+
+class WindowDataset(Dataset):
+    """Samples: frames (T_o, C, 3, H, W) uint8, revealed (T_o, C) bool, proprio (T_o, 7) and actions
+    (T_p, 7) float32, absolute."""
+
+    def __init__(self, store_path: str, windows: Windows, cameras: tuple[int, ...], proprio: np.ndarray, actions: np.ndarray, revealed: np.ndarray, image_size: tuple[int, int]):
+        self.store_path = store_path
+        self.windows = windows
+        self.cameras = cameras
+        self.proprio = proprio
+        self.actions = actions
+        self.revealed = revealed
+        self.image_size = image_size
+        self._store: EpisodeStore | None = None  # opened in the process that reads (each worker)
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        if self._store is None:
+            self._store = EpisodeStore(self.store_path)
+        obs_rows = self.windows.obs_rows[index]
+        height, width = self.image_size
+        frames = np.empty((len(obs_rows), len(self.cameras), 3, height, width), np.uint8)
+        for step, row in enumerate(obs_rows):
+            for slot, camera in enumerate(self.cameras):
+                frames[step, slot] = self._store.frame(camera, int(row)).transpose(2, 0, 1)
+        return {
+            "frames": torch.from_numpy(frames),
+            "revealed": torch.from_numpy(self.revealed[obs_rows][:, list(self.cameras)]),
+            "proprio": torch.from_numpy(self.proprio[obs_rows]),
+            "actions": torch.from_numpy(self.actions[self.windows.action_rows[index]]),
+        }
+
+
+class WindowSampler(Sampler[int]):
+    """Epoch-seeded sampler, rebalanced when `ratio` is set; for DDP each rank takes every world_size-th
+    draw of the same epoch sequence, so the ranks see disjoint samples and the same number of them."""
+
+    def __init__(self, steering: np.ndarray, ratio: float | None, seed: int, rank: int = 0, world_size: int = 1):
+        self.steering = np.asarray(steering, bool)
+        self.ratio = ratio
+        self.seed = seed
+        self.rank = rank
+        self.world_size = world_size
+        self.epoch = 0
+        self._steering_ids = np.flatnonzero(self.steering)
+        self._growth_ids = np.flatnonzero(~self.steering)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def epoch_indices(self) -> np.ndarray:
+        """Every rank's draws of this epoch, before the rank split."""
+        rng = np.random.default_rng([self.seed, self.epoch])
+        n = len(self.steering)
+        if self.ratio is None or len(self._steering_ids) == 0 or len(self._growth_ids) == 0:
+            return rng.permutation(n)
+        from_steering = rng.random(n) < self.ratio
+        out = rng.choice(self._growth_ids, n)
+        out[from_steering] = rng.choice(self._steering_ids, int(from_steering.sum()))
+        return out
+
+    def __iter__(self):
+        draws = self.epoch_indices()[: len(self) * self.world_size]
+        return iter(draws[self.rank :: self.world_size].tolist())
+
+    def __len__(self) -> int:
+        return len(self.steering) // self.world_size
+
+
+def _worker_init(_: int) -> None:
+    # Each worker decodes on one core; the training process owns the rest.
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+@dataclass
+class PolicyData:
+    train: WindowDataset
+    val: WindowDataset
+    train_episodes: list[int]
+    val_episodes: list[int]
+    cameras: tuple[int, ...]
+    camera_names: tuple[str, ...]
+    image_size: tuple[int, int]
+    control_hz: float
+
+    def summary(self) -> dict:
+        steering = int(self.train.windows.steering.sum())
+        return {
+            "train_episodes": len(self.train_episodes),
+            "val_episodes": len(self.val_episodes),
+            "train_windows": len(self.train),
+            "steering_windows": steering,
+            "growth_windows": len(self.train) - steering,
+            "val_windows": len(self.val),
+        }
+
+    def normalizer_samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """Absolute proprio (W, T_o, 7) and actions (W, T_p, 7) of every training window."""
+        windows = self.train.windows
+        return self.train.proprio[windows.obs_rows], self.train.actions[windows.action_rows]
+
+
+def load_policy_data(config: PolicyConfig) -> PolicyData:
+    data = config.data
+    if data.store is None:
+        raise PolicyError("no demonstration store given (data.store, or --data PATH)")
+    try:
+        store = EpisodeStore(data.store)
+    except StoreError as err:
+        raise PolicyError(str(err)) from None
+    meta = store.meta
+    cameras = tuple(range(meta.num_cameras)) if data.cameras is None else data.cameras
+    bad = [c for c in cameras if not 0 <= c < meta.num_cameras]
+    if bad:
+        raise PolicyError(f"data.cameras: camera {bad[0]} does not exist (the store has {meta.num_cameras})")
+    proprio = np.concatenate([store.lowdim("base_length")[:, None], store.lowdim("joint_angles")], axis=1).astype(np.float32)
+    actions = store.lowdim("action").astype(np.float32)
+    revealed = store.lowdim("camera_revealed").astype(bool)
+    train_ids, val_ids = split_episodes(store.episodes, data, config.train.seed)
+
+    def dataset(ids: list[int]) -> WindowDataset:
+        windows = make_windows(store.episodes, ids, actions, config.model, data)
+        return WindowDataset(str(store.path), windows, cameras, proprio, actions, revealed, meta.image_size)
+
+    return PolicyData(
+        train=dataset(train_ids),
+        val=dataset(val_ids),
+        train_episodes=train_ids,
+        val_episodes=val_ids,
+        cameras=cameras,
+        camera_names=meta.camera_names,
+        image_size=meta.image_size,
+        control_hz=meta.control_hz,
+    )
+
+
+def make_loader(dataset: WindowDataset, batch_size: int, num_workers: int, sampler: Sampler | None = None, pin_memory: bool = False) -> DataLoader:
+    """Training loaders pass a WindowSampler (and drop the last partial batch); validation passes none."""
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        shuffle=False,
+        drop_last=sampler is not None,
+        num_workers=num_workers,
+        persistent_workers=num_workers > 0,
+        worker_init_fn=_worker_init if num_workers > 0 else None,
+        pin_memory=pin_memory,
+        prefetch_factor=4 if num_workers > 0 else None,
+    )
