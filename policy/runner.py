@@ -1,0 +1,116 @@
+"""`PolicyRunner`: the trained policy as a controller of a `panovine.robot.Robot`.
+
+Call `step(obs)` once per policy tick (1 / policy_hz = frame_stride / control_hz, 0.2 s for the paper's
+5 Hz). The runner keeps the last T_o observations; each new frame set is encoded once and its CLS
+embeddings are cached, so a step costs one encoder pass per camera (19), not T_o x 19. At the first
+step the history is padded with that observation, as training pads episode starts. The prediction is
+made relative to the latest proprioception and turned back into absolute targets; it comes back as a
+timestamped `ActionChunk` (action k at obs.t + k / policy_hz) from which actions whose time has passed
+(`now`, e.g. after a slow inference) are dropped. Latency per step is kept in `latencies_ms`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from panovine.robot import Observation, PositionAction
+
+from .checkpoint import CheckpointInfo, load_policy
+from .model import DiffusionPolicy, PolicyError
+
+_TIME_TOLERANCE = 1e-6  # s: an action due exactly now is not stale
+
+
+@dataclass(frozen=True)
+class ActionChunk:
+    times: np.ndarray  # (K,) robot clock, s, increasing
+    actions: np.ndarray  # (K, 7) absolute [base length, joints]
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def pending(self, now: float) -> "ActionChunk":
+        """The actions whose time has not passed at `now`."""
+        keep = self.times >= now - _TIME_TOLERANCE
+        return ActionChunk(self.times[keep], self.actions[keep])
+
+    def action_at(self, t: float) -> PositionAction:
+        """Targets at time t: linear between chunk points, held before the first and after the last."""
+        if len(self) == 0:
+            raise ValueError("empty action chunk")
+        vector = np.array([np.interp(t, self.times, self.actions[:, d]) for d in range(self.actions.shape[1])], np.float32)
+        return PositionAction.from_vector(vector)
+
+
+@dataclass
+class _HistoryEntry:
+    frames: torch.Tensor | None  # (C, 3, H, W) uint8, kept only without the embedding cache
+    features: torch.Tensor | None  # (C, D_enc), kept with the cache
+    proprio: torch.Tensor  # (7,)
+    revealed: torch.Tensor  # (C,)
+
+
+class PolicyRunner:
+    def __init__(self, policy: DiffusionPolicy, info: CheckpointInfo, device: str | torch.device = "cpu", cache_embeddings: bool = True, seed: int = 0):
+        self.policy = policy.to(device).eval()
+        self.info = info
+        self.device = torch.device(device)
+        self.cache_embeddings = cache_embeddings
+        self.period = 1.0 / info.policy_hz
+        self.cameras = list(info.cameras)
+        self.seed = seed
+        self.latencies_ms: list[float] = []
+        self.encoder_passes = 0  # images through the backbone since construction
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", use_ema: bool = True, **kwargs) -> "PolicyRunner":
+        policy, info = load_policy(path, device, use_ema)
+        return cls(policy, info, device, **kwargs)
+
+    def reset(self) -> None:
+        """Forget the history (a new episode); the noise sequence restarts from the seed."""
+        self._history: deque[_HistoryEntry] = deque(maxlen=self.policy.obs_history)
+        self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
+
+    def _encode(self, frames: torch.Tensor) -> torch.Tensor:
+        self.encoder_passes += frames.shape[0] * (frames.shape[1] if frames.dim() == 5 else 1)
+        return self.policy.encode_frames(frames)
+
+    @torch.no_grad()
+    def step(self, obs: Observation, now: float | None = None) -> ActionChunk:
+        """Add `obs` to the history and predict the next chunk; with `now`, stale actions are dropped."""
+        started = time.perf_counter()
+        if obs.frames.shape[0] <= max(self.cameras):
+            raise PolicyError(f"observation has {obs.frames.shape[0]} cameras; the policy reads camera {max(self.cameras)}")
+        frames = torch.from_numpy(np.ascontiguousarray(obs.frames[self.cameras])).permute(0, 3, 1, 2).to(self.device)
+        entry = _HistoryEntry(
+            frames=None if self.cache_embeddings else frames,
+            features=self._encode(frames) if self.cache_embeddings else None,
+            proprio=torch.from_numpy(obs.proprio.vector()).to(self.device),
+            revealed=torch.from_numpy(np.asarray(obs.camera_revealed)[self.cameras]).to(self.device),
+        )
+        if not self._history:
+            self._history.extend([entry] * self.policy.obs_history)
+        else:
+            self._history.append(entry)
+        if self.cache_embeddings:
+            features = torch.stack([e.features for e in self._history])
+        else:
+            features = self._encode(torch.stack([e.frames for e in self._history]))
+        actions = self.policy.predict_actions(
+            features[None],
+            torch.stack([e.proprio for e in self._history])[None],
+            torch.stack([e.revealed for e in self._history])[None],
+            self._generator,
+        )[0].cpu().numpy()
+        times = obs.t + self.period * np.arange(len(actions))
+        chunk = ActionChunk(times, actions)
+        self.latencies_ms.append(1e3 * (time.perf_counter() - started))
+        return chunk if now is None else chunk.pending(now)
