@@ -1,0 +1,228 @@
+"""`panovine data`: look at demonstration stores.
+
+    panovine data info data/course.zarr [--json]
+    panovine data video data/course.zarr --episode 0 [--out ep0.mp4|ep0.gif] [--fps 15] [--every 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from panovine.cli import CommandError
+from panovine.episodes import EpisodeStore, StoreError
+from panovine.montage import view_grid
+
+VIDEO_SUFFIXES = (".mp4", ".gif")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    actions = parser.add_subparsers(metavar="ACTION")
+
+    info = actions.add_parser(
+        "info",
+        help="summarise a store: episodes, frames, duration, tasks, seeds, success, cameras, size",
+        description="Summarise a demonstration store.",
+    )
+    info.add_argument("path", type=Path, help="the store (a .zarr directory)")
+    info.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    info.set_defaults(func=run_info)
+
+    video = actions.add_parser(
+        "video",
+        help="write one episode's 19-view grid over time as mp4 or gif",
+        description="Write one episode as a video of all camera views side by side.",
+    )
+    video.add_argument("path", type=Path, help="the store (a .zarr directory)")
+    video.add_argument("--episode", type=int, default=0, help="episode index (default 0)")
+    video.add_argument("--out", type=Path, help="output .mp4 or .gif (default STORE_episodeNNN.mp4 in the current folder)")
+    video.add_argument("--fps", type=float, help="frames per second of the video (default: the control rate, i.e. real time)")
+    video.add_argument("--every", type=int, default=1, help="use every Nth recorded step (default 1; try 3 for a small gif)")
+    video.add_argument("--columns", type=int, default=7, help="views per row of the grid (default 7)")
+    video.set_defaults(func=run_video)
+
+
+def _open(path: Path) -> EpisodeStore:
+    try:
+        return EpisodeStore(path)
+    except StoreError as err:
+        raise CommandError(str(err)) from None
+
+
+def _size_on_disk(path: Path) -> int:
+    total = 0
+    for folder, _, files in os.walk(path):
+        total += sum(os.path.getsize(os.path.join(folder, name)) for name in files)
+    return total
+
+
+def _compact_ranges(numbers: list[int]) -> str:
+    """[0, 1, 2, 5, 7, 8] -> '0-2, 5, 7-8'."""
+    parts, values = [], sorted(set(numbers))
+    start = prev = None
+    for value in [*values, None]:
+        if start is not None and value is not None and value == prev + 1:
+            prev = value
+            continue
+        if start is not None:
+            parts.append(str(start) if start == prev else f"{start}-{prev}")
+        start = prev = value
+    return ", ".join(parts)
+
+
+def summarize(store: EpisodeStore) -> dict:
+    """Everything `data info` reports, as JSON-ready values."""
+    meta = store.meta
+    tasks: dict[str, dict] = {}
+    for ep in store.episodes:
+        entry = tasks.setdefault(ep.task, {"episodes": 0, "successes": 0, "frames": 0, "seeds": []})
+        entry["episodes"] += 1
+        entry["successes"] += int(ep.success)
+        entry["frames"] += ep.length
+        entry["seeds"].append(ep.seed)
+    lengths = [ep.length for ep in store.episodes]
+    return {
+        "path": str(store.path),
+        "episodes": store.num_episodes,
+        "frames": store.num_frames,
+        "duration_s": store.num_frames / meta.control_hz,
+        "episode_frames": {"min": min(lengths, default=0), "mean": float(np.mean(lengths)) if lengths else 0.0, "max": max(lengths, default=0)},
+        "successes": sum(ep.success for ep in store.episodes),
+        "tasks": tasks,
+        "control_hz": meta.control_hz,
+        "image_size": list(meta.image_size),
+        "cameras": list(meta.camera_names),
+        "jpeg_quality": sorted({ep.jpeg_quality for ep in store.episodes} or {meta.jpeg_quality}),
+        "size_bytes": _size_on_disk(store.path),
+    }
+
+
+def _human_bytes(count: float) -> str:
+    units = ("B", "KiB", "MiB", "GiB", "TiB")
+    power = 0
+    while count >= 1024 and power < len(units) - 1:
+        count /= 1024
+        power += 1
+    return f"{count:.0f} B" if power == 0 else f"{count:.1f} {units[power]}"
+
+
+def _plural(count: int, noun: str) -> str:
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
+
+
+def _format_summary(summary: dict) -> str:
+    frames = summary["episode_frames"]
+    height, width = summary["image_size"]
+    lines = [
+        f"store       {summary['path']}",
+        f"episodes    {summary['episodes']}  ({summary['successes']} successful)",
+        f"frames      {summary['frames']}  ({summary['duration_s']:.1f} s at {summary['control_hz']:g} Hz; "
+        f"per episode min {frames['min']}, mean {frames['mean']:.1f}, max {frames['max']})",
+    ]
+    for task, entry in sorted(summary["tasks"].items()):
+        lines.append(
+            f"task        {task}: {_plural(entry['episodes'], 'episode')}, {entry['successes']}/{entry['episodes']} successful, "
+            f"{entry['frames']} frames, seeds {_compact_ranges(entry['seeds'])}"
+        )
+    lines += [
+        f"images      {height}x{width} (HxW) RGB, JPEG quality {', '.join(map(str, summary['jpeg_quality']))}",
+        f"cameras     {len(summary['cameras'])}: {', '.join(summary['cameras'])}",
+        f"on disk     {_human_bytes(summary['size_bytes'])}",
+    ]
+    return "\n".join(lines)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    summary = summarize(_open(args.path))
+    print(json.dumps(summary) if args.json else _format_summary(summary))
+    return 0
+
+
+def _title_strip(text: str, width: int) -> np.ndarray:
+    strip = np.full((22, width, 3), 24, np.uint8)
+    cv2.putText(strip, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (235, 235, 235), 1, cv2.LINE_AA)
+    return strip
+
+
+def episode_video_frames(store: EpisodeStore, episode: int, every: int = 1, columns: int = 7):
+    """Yields one RGB image per used step: a title line (episode, task, seed, time) above the view grid."""
+    ep = store.episodes[episode]
+    labels = [f"{i:02d} {name}" for i, name in enumerate(store.meta.camera_names)]
+    times = store.lowdim("t")[ep.start : ep.end]
+    outcome = "success" if ep.success else "failure"
+    for row in range(ep.start, ep.end, every):
+        grid = view_grid(store.frames(row), labels=labels, columns=columns)
+        step = row - ep.start
+        title = (
+            f"episode {episode}  {ep.task} seed {ep.seed}  step {step}/{ep.length}  "
+            f"t={times[step] - times[0]:.2f} s  ({outcome})"
+        )
+        yield np.concatenate([_title_strip(title, grid.shape[1]), grid])
+
+
+def _even(image: np.ndarray) -> np.ndarray:
+    """mp4 encoders want even frame sizes: pad by one grey row/column where needed."""
+    pad_h, pad_w = image.shape[0] % 2, image.shape[1] % 2
+    return np.pad(image, ((0, pad_h), (0, pad_w), (0, 0)), constant_values=96) if pad_h or pad_w else image
+
+
+def _write_mp4(path: Path, frames, fps: float, total: int) -> tuple[int, int]:
+    writer = None
+    try:
+        for image in tqdm(frames, total=total, unit="frame", desc=f"writing {path.name}"):
+            image = _even(image)
+            if writer is None:
+                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (image.shape[1], image.shape[0]))
+                if not writer.isOpened():
+                    raise CommandError(f"OpenCV cannot write an mp4 to {path}")
+            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    finally:
+        if writer is not None:
+            writer.release()
+    return image.shape[1], image.shape[0]
+
+
+def _write_gif(path: Path, frames, fps: float, total: int) -> tuple[int, int]:
+    from PIL import Image  # Pillow comes with diffusers, a dependency already; only gifs need it
+
+    # Palette images (1 byte per pixel): Pillow keeps every gif frame in memory until it writes.
+    images = [
+        Image.fromarray(image).quantize(colors=256, method=Image.Quantize.FASTOCTREE)
+        for image in tqdm(frames, total=total, unit="frame", desc=f"rendering {path.name}")
+    ]
+    # gif frame delays are in 1/100 s
+    images[0].save(path, save_all=True, append_images=images[1:], duration=max(20, round(1000 / fps, -1)), loop=0)
+    return images[0].size
+
+
+def run_video(args: argparse.Namespace) -> int:
+    store = _open(args.path)
+    if store.num_episodes == 0:
+        raise CommandError(f"{args.path} holds no episodes")
+    if not 0 <= args.episode < store.num_episodes:
+        raise CommandError(f"episode {args.episode} out of range: the store has episodes 0-{store.num_episodes - 1}")
+    if args.every < 1:
+        raise CommandError(f"--every must be at least 1, got {args.every}")
+    if args.columns < 1:
+        raise CommandError(f"--columns must be at least 1, got {args.columns}")
+    fps = store.meta.control_hz / args.every if args.fps is None else args.fps
+    if not fps > 0:
+        raise CommandError(f"--fps must be positive, got {args.fps}")
+    out = args.out or Path(f"{args.path.stem}_episode{args.episode:03d}.mp4")
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise CommandError(f"--out must end in {' or '.join(VIDEO_SUFFIXES)}, got {out.name!r}")
+    if not out.parent.is_dir():
+        raise CommandError(f"folder {out.parent} does not exist")
+
+    total = len(range(0, store.episodes[args.episode].length, args.every))
+    frames = episode_video_frames(store, args.episode, every=args.every, columns=args.columns)
+    write = _write_gif if out.suffix.lower() == ".gif" else _write_mp4
+    width, height = write(out, frames, fps, total)
+    print(f"wrote {out} ({total} frames, {width}x{height}, {fps:g} fps)")
+    return 0
