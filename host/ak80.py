@@ -6,7 +6,8 @@ Frames are CAN 2.0A (11-bit ids), 8 data bytes, 1 Mbit/s by default.
   the motor goes limp) or 0xFE (current position becomes zero).
 - Command to the motor's id: five unsigned fields packed big-endian, most significant bit first:
   position 16 bits | velocity 12 | kp 12 | kd 12 | feed-forward torque 12  (= 64 bits).
-- Reply, sent to the host's id (0 by default) after every frame the motor receives:
+- Reply, sent to the motor's master id (0 by default; some V1.x firmware uses the motor's own id) after
+  every frame the motor receives:
   motor id 8 | position 16 | velocity 12 | torque 12, then on newer firmware a temperature byte
   (deg C + offset) and an error-code byte (8 bytes in all; older firmware sends the first 6).
 
@@ -71,6 +72,7 @@ class MitLimits:
         return (high - low) / ((1 << bits) - 1)
 
     def field_range(self, field: str) -> tuple[float, float, int]:
+        """(low, high, bits) of one field."""
         ranges = {
             "position": (-self.position_rad, self.position_rad, POSITION_BITS),
             "velocity": (-self.velocity_rad_s, self.velocity_rad_s, VELOCITY_BITS),

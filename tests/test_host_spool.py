@@ -290,13 +290,16 @@ def test_motor_fault_is_raised_as_a_readable_error(channel, simulated):
                 time.sleep(0.01)
 
 
-def test_older_firmware_without_temperature_bytes(channel):
+@pytest.mark.parametrize("reply_bytes, reply_id", [(6, 0), (8, 1)], ids=["6-byte replies", "replies on the motor's own id"])
+def test_older_firmware_variants(channel, reply_bytes, reply_id):
     bus = can.Bus(interface="virtual", channel=channel)
-    motor = SimulatedAK80(reply_bytes=6).serve(bus)
+    motor = SimulatedAK80(reply_bytes=reply_bytes, reply_id=reply_id).serve(bus)
     try:
-        with SpoolMotor(spool_config(channel), CONFIG.growth) as spool:
+        with SpoolMotor(spool_config(channel, reply_id=reply_id), CONFIG.growth) as spool:
             state = spool.enter()
-            assert state.temperature_c is None and state.error_code is None
+            assert (state.temperature_c is None) == (reply_bytes == 6) and (state.error_code is None) == (reply_bytes == 6)
+            drive(spool, 0.2, lambda: spool.set_motor_velocity(5.0))
+            assert spool.state().velocity > 4.0
     finally:
         motor.stop()
         bus.shutdown()

@@ -42,7 +42,7 @@ growth:
 spool:
   can: {interface: socketcan, channel: can0, bitrate: 1000000}   # or gs_usb / slcan; virtual for tests
   motor_id: 1
-  reply_id: 0                   # the motor's "master" id: where its replies go
+  reply_id: 0                   # where the motor's replies go: its "master" id (some V1.x firmware: motor_id)
   mit_limits:                   # must match the motor firmware (these: current AK80-9 firmware)
     position_rad: 12.5
     velocity_rad_s: 50.0
