@@ -203,7 +203,10 @@ messages:
   JOINT_COMMANDS:
     id: 0x04
     direction: host->lead
-    doc: Every node's motor commands; forwarded in the next NODE_COMMAND. Also feeds the host watchdog.
+    doc: >-
+      Every node's motor commands; the lead forwards entry k-1 in node k's NODE_COMMAND of every cycle until
+      the next JOINT_COMMANDS (a pwm_pulse counts down on the lead, so repeating it never lengthens it). Also
+      feeds the host watchdog.
     fields:
       - {name: nodes, type: NodeMotors, length: num_locals, doc: "index k-1 is node k"}
   PRESSURE_SETPOINT:
@@ -297,14 +300,17 @@ messages:
   NODE_COMMAND:
     id: 0x20
     direction: lead->locals
-    doc: Broadcast on the forward pair at the start of every cycle.
+    doc: >-
+      One node's motor commands, addressed to it just before its TOKEN in every cycle. Per node rather than one
+      broadcast for all six: a 34-byte frame fits on the forward pair while the previous node's 52-byte report
+      is on the return pair, so the return pair never waits for a long broadcast.
     fields:
       - {name: lead_status, type: LeadStatus, doc: "e-stop and host-timeout state (motors already zeroed)"}
-      - {name: nodes, type: NodeMotors, length: num_locals, doc: "index k-1 is node k"}
+      - {name: motors, type: NodeMotors, doc: "this node's channels; pwm_pulse carries the pulse time still left"}
   TOKEN:
     id: 0x21
     direction: lead->locals
-    doc: Grants the addressed node the return pair for one NODE_REPORT.
+    doc: Grants the addressed node the return pair for one NODE_REPORT; sent right after its NODE_COMMAND.
     fields: []
   NODE_REPORT:
     id: 0x22
