@@ -6,7 +6,7 @@
   returns a complete frame: COBS(header | payload | CRC-16/MCRF4XX) + 0x00.
 - `FrameDecoder.feed(data)` returns the packets completed by `data`, with the same error counters, in the
   same order of checks, as the generated C++ decoder.
-Struct layouts are `construct` structs compiled once; the CRC is crcmod's C implementation.
+Each message packs with one precompiled `struct` layout; the CRC is crcmod's C implementation.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
-import construct as cs
 import crcmod.predefined
 
 from .spec import HANDSHAKE_MESSAGE, PRIMITIVES, Field, MessageDef, RecordDef, Spec, load_spec
@@ -76,7 +75,9 @@ def _zero(f: Field) -> Callable[[], Any]:
             return cls(min(m.value for m in cls))
         if f.kind == "flags":
             return FLAGS[f.type_name](0)
-        return {"bool": False, "f32": 0.0}.get(f.type_name, 0)
+        zero = {"bool": False, "f32": 0.0}.get(f.type_name, 0)
+        # A field whose declared range excludes zero starts at its minimum, so defaults always encode.
+        return f.range[0] if f.range and not f.range[0] <= zero <= f.range[1] else zero
 
     if f.kind == "text":
         return str
@@ -124,138 +125,197 @@ class ForeignHelloReply:
     NAME = HANDSHAKE_MESSAGE
 
 
-# ---- validation and conversion ------------------------------------------------------------------------
+# ---- flat layouts ---------------------------------------------------------------------------------------
+#
+# Each message is packed and unpacked with ONE precompiled `struct.Struct` over its flattened scalars
+# (nested records and arrays unrolled in wire order). The per-message code that walks the dataclasses is
+# generated from the spec once, at import (as `dataclasses` itself does), so encoding and decoding cost a
+# few microseconds of attribute access instead of a tree walk. tests/test_protocol_codec.py checks these
+# layouts against an independent nested `construct` description of the same spec.
 
-def _check_scalar(f: Field, value: Any, path: str) -> Any:
-    """Returns the plain value to pack, or raises ProtocolValueError naming the field path."""
+
+class _Invalid(ValueError):
+    """Why a single value cannot be encoded; the caller adds the field path."""
+
+
+def _scalar_check(f: Field) -> Callable[[Any], Any]:
+    """A function that returns the value to pack for one scalar of field `f`, or raises _Invalid."""
+    if f.kind == "text":
+        def text(value: Any) -> bytes:
+            if not isinstance(value, str):
+                raise _Invalid("must be a str")
+            raw = value.encode("utf-8")
+            if len(raw) > f.length:
+                raise _Invalid(f"is {len(raw)} bytes of UTF-8, at most {f.length} fit")
+            return raw
+        return text
     if f.kind == "enum":
-        allowed = SPEC.enums[f.type_name].values
-        if isinstance(value, bool) or not isinstance(value, int) or value not in allowed.values():
-            raise ProtocolValueError(f"{path} = {value!r} is not a {f.type_name} (one of {sorted(allowed)})")
-        return int(value)
+        allowed = frozenset(SPEC.enums[f.type_name].values.values())
+        names = sorted(SPEC.enums[f.type_name].values)
+
+        def enum_value(value: Any) -> int:
+            if isinstance(value, bool) or not isinstance(value, int) or value not in allowed:
+                raise _Invalid(f"is not a {f.type_name} (one of {names})")
+            return int(value)
+        return enum_value
     if f.kind == "flags":
         defined = sum(1 << b for b in SPEC.flags[f.type_name].bits.values())
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0 or value & ~defined:
-            raise ProtocolValueError(f"{path} = {value!r} sets bits not defined in {f.type_name}")
-        return int(value)
+
+        def flags(value: Any) -> int:
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0 or value & ~defined:
+                raise _Invalid(f"sets bits not defined in {f.type_name}")
+            return int(value)
+        return flags
     if f.type_name == "bool":
-        if value not in (0, 1):
-            raise ProtocolValueError(f"{path} = {value!r} is not a bool")
-        return int(value)
-    if f.base.is_float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ProtocolValueError(f"{path} = {value!r} must be a finite number")
-    elif isinstance(value, bool) or not isinstance(value, int):
-        raise ProtocolValueError(f"{path} = {value!r} must be an integer ({f.type_name})")
+        def boolean(value: Any) -> int:
+            if value not in (0, 1):
+                raise _Invalid("is not a bool")
+            return int(value)
+        return boolean
     lo, hi = f.range if f.range else (f.base.minimum, f.base.maximum)
-    if not lo <= value <= hi:
-        what = "declared range" if f.range else f"range of {f.type_name}"
-        raise ProtocolValueError(f"{path} = {value!r} is outside the {what} [{lo:g}, {hi:g}]")
+    what = "declared range" if f.range else f"range of {f.type_name}"
+    if f.base.is_float:
+        def real(value: Any) -> float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise _Invalid("must be a finite number")
+            if not lo <= value <= hi:
+                raise _Invalid(f"is outside the {what} [{lo:g}, {hi:g}]")
+            return value
+        return real
+
+    def integer(value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _Invalid(f"must be an integer ({f.type_name})")
+        if not lo <= value <= hi:
+            raise _Invalid(f"is outside the {what} [{lo:g}, {hi:g}]")
+        return value
+    return integer
+
+
+def _as_list(value: Any, length: int, path: str) -> Any:
+    if not isinstance(value, (list, tuple)) or len(value) != length:
+        raise ProtocolValueError(f"{path} must be a list of exactly {length} items")
     return value
 
 
-def _to_plain(rec: RecordDef, obj: Any, path: str) -> dict:
-    """Dataclass -> plain dict for construct, validating on the way."""
-    out = {}
-    for f in rec.fields:
-        value = getattr(obj, f.name)
-        fpath = f"{path}.{f.name}"
-        if f.kind == "text":
-            if not isinstance(value, str):
-                raise ProtocolValueError(f"{fpath} must be a str")
-            raw = value.encode("utf-8")
-            if len(raw) > f.length:
-                raise ProtocolValueError(f"{fpath} is {len(raw)} bytes of UTF-8, at most {f.length} fit")
-            out[f.name] = raw.ljust(f.length, b"\0")
-            continue
-        one = (lambda v, p: _to_plain(SPEC.records[f.type_name], v, p)) if f.kind == "record" else (lambda v, p: _check_scalar(f, v, p))
-        if f.is_array:
-            if not isinstance(value, (list, tuple)) or len(value) != f.length:
-                raise ProtocolValueError(f"{fpath} must be a list of exactly {f.length} items")
-            out[f.name] = [one(v, f"{fpath}[{i}]") for i, v in enumerate(value)]
-        else:
-            out[f.name] = one(value, fpath)
-    return out
+def _as_record(value: Any, cls: type, path: str) -> Any:
+    if type(value) is not cls:
+        raise ProtocolValueError(f"{path} must be a {cls.__name__}, got {type(value).__name__}")
+    return value
 
 
-def _converter(rec: RecordDef) -> Callable[[Any], Any]:
-    """construct Container -> dataclass, one closure per record, built once."""
-    cls = RECORDS.get(rec.name) or MESSAGES[rec.name]
-    steps: list[tuple[str, Callable[[Any], Any], bool]] = []
-    for f in rec.fields:
-        if f.kind == "record":
-            conv = _converter(SPEC.records[f.type_name])
-        elif f.kind == "enum":
-            enum_cls, known = ENUMS[f.type_name], set(SPEC.enums[f.type_name].values.values())
-            conv = lambda v, c=enum_cls, k=known: c(v) if v in k else v  # unknown values stay ints
-        elif f.kind == "flags":
-            conv = FLAGS[f.type_name]
-        elif f.kind == "text":
-            conv = lambda v: bytes(v).split(b"\0", 1)[0].decode("utf-8", errors="replace")
-        elif f.type_name == "bool":
-            conv = bool
-        else:
-            conv = None
-        steps.append((f.name, conv, f.is_array))
-
-    def convert(container: Any) -> Any:
-        kwargs = {}
-        for name, conv, is_array in steps:
-            v = container[name]
-            if conv is None:
-                kwargs[name] = list(v) if is_array else v
-            else:
-                kwargs[name] = [conv(x) for x in v] if is_array else conv(v)
-        return cls(**kwargs)
-
-    return convert
+def _text(raw: bytes) -> str:
+    return raw.split(b"\0", 1)[0].decode("utf-8", errors="replace")
 
 
-_CONSTRUCT_PRIMITIVES = {
-    "u8": cs.Int8ul, "i8": cs.Int8sl, "u16": cs.Int16ul, "i16": cs.Int16sl,
-    "u32": cs.Int32ul, "i32": cs.Int32sl, "f32": cs.Float32l, "bool": cs.Int8ul,
-}
-
-
-def _construct(rec: RecordDef) -> cs.Construct:
-    members = []
-    for f in rec.fields:
-        if f.kind == "text":
-            sub = cs.Bytes(f.length)
-        else:
-            sub = _construct(SPEC.records[f.type_name]) if f.kind == "record" else _CONSTRUCT_PRIMITIVES[f.base.name]
-            if f.is_array:
-                sub = cs.Array(f.length, sub)
-        members.append(f.name / sub)
-    return cs.Struct(*members)
-
-
-@dataclass
 class _Layout:
-    spec: MessageDef
-    struct: Any  # compiled construct
-    convert: Callable[[Any], Any]
+    """Flat struct layout and generated walkers for one message type."""
+
+    def __init__(self, msg: MessageDef):
+        self.spec = msg
+        self.cls = MESSAGES[msg.name]
+        self.paths: list[str] = []  # field path of each flat slot, e.g. "nodes[0].motor[1].duty"
+        self.checks: list[Callable[[Any], Any]] = []
+        fmt: list[str] = []
+        env: dict[str, Any] = {"_as_list": _as_list, "_as_record": _as_record, "_text": _text, "C": self.cls}
+        lines: list[str] = []  # statements of the flatten function
+        values: list[str] = []  # its value expressions, in slot order
+
+        def name_for(obj: Any, prefix: str) -> str:
+            key = f"{prefix}{len(env)}"
+            env[key] = obj
+            return key
+
+        def flatten(rec: RecordDef, base: str, path: str) -> None:
+            for f in rec.fields:
+                ref, fpath = f"{base}.{f.name}", f"{path}{f.name}"
+                if f.is_array:
+                    var = name_for(None, "a")
+                    lines.append(f"{var} = _as_list({ref}, {f.length}, {msg.name + '.' + fpath!r})")
+                    items = [(f"{var}[{i}]", f"{fpath}[{i}]") for i in range(f.length)]
+                else:
+                    items = [(ref, fpath)]
+                for expr, ipath in items:
+                    if f.kind == "record":
+                        var = name_for(None, "r")
+                        cls = name_for(RECORDS[f.type_name], "R")
+                        lines.append(f"{var} = _as_record({expr}, {cls}, {msg.name + '.' + ipath!r})")
+                        flatten(SPEC.records[f.type_name], var, ipath + ".")
+                    else:
+                        values.append(expr)
+                        self.paths.append(ipath)
+                        self.checks.append(_scalar_check(f))
+                        fmt.append(f"{f.length}s" if f.kind == "text" else PRIMITIVES[f.base.name].struct_char)
+
+        def build(rec: RecordDef, counter: list[int]) -> str:
+            """Expression that builds `rec` from the flat tuple v, consuming slots from counter[0]."""
+            args = []
+            for f in rec.fields:
+                def one() -> str:
+                    if f.kind == "record":
+                        return build(SPEC.records[f.type_name], counter)
+                    i = counter[0]
+                    counter[0] += 1
+                    if f.kind == "enum":
+                        lookup = name_for({m.value: m for m in ENUMS[f.type_name]}, "E")
+                        return f"{lookup}.get(v[{i}], v[{i}])"  # unknown values stay ints
+                    if f.kind == "flags":
+                        return f"{name_for(FLAGS[f.type_name], 'F')}(v[{i}])"
+                    if f.kind == "text":
+                        return f"_text(v[{i}])"
+                    if f.type_name == "bool":
+                        return f"(v[{i}] != 0)"
+                    return f"v[{i}]"
+
+                if f.is_array and f.kind == "primitive" and f.type_name != "bool":
+                    args.append(f"{f.name}=list(v[{counter[0]}:{counter[0] + f.length}])")
+                    counter[0] += f.length
+                elif f.is_array:
+                    args.append(f"{f.name}=[{', '.join(one() for _ in range(f.length))}]")
+                else:
+                    args.append(f"{f.name}={one()}")
+            cls = "C" if rec is msg else name_for(RECORDS[rec.name], "R")
+            return f"{cls}({', '.join(args)})"
+
+        flatten(msg, "m", "")
+        body = "\n    ".join(lines + [f"return [{', '.join(values)}]"])
+        build_expr = build(msg, [0])
+        exec(f"def flatten(m):\n    {body}\n\ndef build(v):\n    return {build_expr}\n", env)  # noqa: S102
+        self.flatten: Callable[[Any], list] = env["flatten"]
+        self.build: Callable[[tuple], Any] = env["build"]
+        self.struct = struct.Struct("<" + "".join(fmt))
+        assert self.struct.size == msg.wire_size, msg.name
+
+    def pack(self, message: Any) -> bytes:
+        values = self.flatten(message)
+        checks = self.checks
+        i = 0
+        try:
+            for i in range(len(values)):
+                values[i] = checks[i](values[i])
+        except _Invalid as err:
+            raise ProtocolValueError(f"{self.spec.name}.{self.paths[i]} = {values[i]!r} {err}") from None
+        return self.struct.pack(*values)
+
+    def unpack(self, payload: bytes) -> Any:
+        return self.build(self.struct.unpack(payload))
 
 
-_LAYOUTS: dict[int, _Layout] = {}
-for _msg in SPEC.messages.values():
-    _s = _construct(_msg)
-    assert _s.sizeof() == _msg.wire_size, _msg.name
-    _LAYOUTS[_msg.id] = _Layout(_msg, _s.compile(), _converter(_msg))
+_LAYOUTS: dict[int, _Layout] = {m.id: _Layout(m) for m in SPEC.messages.values()}
 
 
 # ---- payloads and frames ------------------------------------------------------------------------------
 
 def _layout_of(message: Any) -> _Layout:
     layout = _LAYOUTS.get(getattr(type(message), "TYPE_ID", -1))
-    if layout is None or MESSAGES_BY_ID[layout.spec.id] is not type(message):
+    if layout is None or layout.cls is not type(message):
         raise ProtocolValueError(f"{type(message).__name__} is not a message type of this protocol")
     return layout
 
 
 def encode_payload(message: Any) -> bytes:
-    layout = _layout_of(message)
-    return layout.struct.build(_to_plain(layout.spec, message, layout.spec.name))
+    """Validates every field and packs the payload (no header, no framing)."""
+    return _layout_of(message).pack(message)
 
 
 def decode_payload(type_id: int, payload: bytes) -> Any:
@@ -265,7 +325,7 @@ def decode_payload(type_id: int, payload: bytes) -> Any:
         raise ValueError(f"unknown message type 0x{type_id:02X}")
     if len(payload) != layout.spec.wire_size:
         raise ValueError(f"{layout.spec.name} payload is {layout.spec.wire_size} bytes, got {len(payload)}")
-    return layout.convert(layout.struct.parse(payload))
+    return layout.unpack(payload)
 
 
 _DEFAULT_ROUTE = {  # direction -> (source, destination)
@@ -291,16 +351,16 @@ def cobs_encode(data: bytes) -> bytes:
 
 def cobs_decode(data: bytes) -> bytes:
     """Inverse of cobs_encode; raises ValueError on a zero byte or a block that runs past the end."""
+    if 0 in data:
+        raise ValueError("zero byte inside a COBS frame")
     out = bytearray()
     i, n = 0, len(data)
     while i < n:
         code = data[i]
         end = i + code
-        if code == 0 or end > n:
+        if end > n:
             raise ValueError("invalid COBS block")
         out += data[i + 1 : end]
-        if 0 in data[i + 1 : end]:
-            raise ValueError("zero byte inside a COBS frame")
         i = end
         if code != 0xFF and i < n:
             out.append(0)
@@ -428,7 +488,7 @@ class FrameDecoder:
             self._count("framing_errors")
             return None
         self._count("frames_ok")
-        return Packet(src, dst, seq, type_id, layout.convert(layout.struct.parse(payload)), version)
+        return Packet(src, dst, seq, type_id, layout.unpack(payload), version)
 
 
 # ---- examples -----------------------------------------------------------------------------------------
@@ -479,23 +539,9 @@ def message_class(name: str) -> type:
     raise KeyError(f"no message {name!r}; known: {', '.join(MESSAGES)}")
 
 
-def flatten(obj: Any, prefix: str = "") -> list[tuple[str, Any]]:
-    """(path, value) for every scalar of a message or record, in wire order, e.g. `nodes[0].motor[1].duty`.
-    Enums and flags become ints. Used to compare with other implementations field by field."""
-    out: list[tuple[str, Any]] = []
-    for f in obj.SPEC.fields:
-        value = getattr(obj, f.name)
-        path = f"{prefix}{f.name}"
-        items = list(enumerate(value)) if f.is_array else [(None, value)]
-        for i, v in items:
-            p = path if i is None else f"{path}[{i}]"
-            if f.kind == "record":
-                out.extend(flatten(v, p + "."))
-            elif f.kind == "text":
-                out.append((p, v))
-            else:
-                out.append((p, float(v) if f.base.is_float else int(v)))
-    return out
-
-
-assert all(PRIMITIVES[p].size == cs.Struct("v" / c).sizeof() for p, c in _CONSTRUCT_PRIMITIVES.items())
+def flatten(message: Any) -> list[tuple[str, Any]]:
+    """(path, value) for every scalar of a message in wire order, e.g. `("nodes[0].motor[1].duty", -42)`;
+    enums and flags as ints, text as str. For tables and for comparing with other implementations."""
+    layout = _layout_of(message)
+    values = layout.flatten(message)
+    return [(path, v if isinstance(v, (str, float)) else int(v)) for path, v in zip(layout.paths, values)]

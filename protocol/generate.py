@@ -219,7 +219,10 @@ class _Cpp:
             unit = f" [{f.unit}]" if f.unit else ""
             rng = f" range [{f.range[0]:g}, {f.range[1]:g}]" if f.range else ""
             flags = f" ({f.type_name} bits)" if f.kind == "flags" else ""
-            self.line(f"  {_cpp_type(s, f)} {f.name}{suffix}{{}};  // {_comment(f.doc)}{flags}{unit}{rng}")
+            init = ""  # zero, or the range minimum when the range excludes zero (as in Python)
+            if f.range and not f.range[0] <= 0 <= f.range[1]:
+                init = ", ".join([_cpp_num(f.range[0], f.base.is_float)] * (f.length or 1))
+            self.line(f"  {_cpp_type(s, f)} {f.name}{suffix}{{{init}}};  // {_comment(f.doc)}{flags}{unit}{rng}")
         self.line("};")
         # Wire size computed independently in C++ from the members' sizes: a mismatch with the generator's
         # own number fails the build.
@@ -482,7 +485,7 @@ bool decode_payload(const uint8_t* data, size_t len, M& msg) {
 template <class M>
 size_t encode_message(const M& msg, uint8_t source, uint8_t destination, uint8_t sequence, uint8_t* out,
                       size_t cap) {
-  uint8_t payload[M::kWireSize > 0 ? M::kWireSize : 1];
+  uint8_t payload[M::kWireSize > 0 ? M::kWireSize : 1] = {};
   const size_t len = encode_payload(msg, payload);
   return encode_frame(M::kType, source, destination, sequence, payload, len, out, cap);
 }
