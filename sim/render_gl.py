@@ -388,11 +388,17 @@ class GLRenderer(Renderer):
         self.program["tile_scale"].value = (1.0 / self._columns, 1.0 / self._rows)
 
     def _render_views(self, primitives, tubes, world_from_camera, hfov_deg) -> np.ndarray:
-        views = len(world_from_camera)
-        self._ensure_atlas(views)
         vertices, indices = scene_mesh(primitives, tubes)
         projection = clip_from_camera(self.height, self.width, hfov_deg, self.near, self.far)
         clip_from_world = projection[None] @ np.linalg.inv(world_from_camera)
+        # Every GL call acts on the thread's current context; another renderer in this process may have
+        # made its own current since the last frame.
+        with self.ctx:
+            return self._draw(vertices, indices, clip_from_world)
+
+    def _draw(self, vertices: np.ndarray, indices: np.ndarray, clip_from_world: np.ndarray) -> np.ndarray:
+        views = len(clip_from_world)
+        self._ensure_atlas(views)
         tile = np.arange(views)
         tile_centers = np.column_stack(
             [-1 + (2 * (tile % self._columns) + 1) / self._columns, -1 + (2 * (tile // self._columns) + 1) / self._rows]
@@ -429,5 +435,5 @@ class GLRenderer(Renderer):
     def close(self) -> None:
         if self.ctx is None:
             return
-        self.ctx.release()  # releases every object the context owns
+        self.ctx.release()  # destroys the context and with it every GL object it owns
         self.ctx = None
