@@ -1,9 +1,10 @@
 """Demonstration store speed: can recording keep up with 15 Hz x 19 cameras, and how cheap is a random frame?
 
-Writes episodes of synthetic camera frames (blurred noise plus moving boxes: JPEG sizes like rendered
-scenes, not like flat colour) at 96x96 and 320x240, then reads random frames back. Baselines measured in
-the same run: bare OpenCV JPEG encoding of the same frames (what any JPEG recorder must pay) and frame
-reads through plain zarr (what the reader's direct chunk read replaces).
+Writes episodes of synthetic camera frames (blurred noise plus boxes: JPEG sizes like textured scenes,
+not like flat colour) at 96x96 and 320x240 as fast as possible (throughput), then once more at 15 Hz
+(add() latency as a control loop sees it), then reads random frames back. Baselines measured in the same
+run: bare OpenCV JPEG encoding of the same frames (what any JPEG recorder must pay) and frame reads
+through plain zarr (what the reader's direct chunk read replaces).
 
     .venv/bin/python bench/episode_store.py [--steps 300] [--episodes 2]
 

@@ -2,6 +2,7 @@
 
     panovine data info data/course.zarr [--json]
     panovine data video data/course.zarr --episode 0 [--out ep0.mp4|ep0.gif] [--fps 15] [--every 1]
+    panovine data merge data/all.zarr data/part0.zarr data/part1.zarr
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from panovine.cli import CommandError
-from panovine.episodes import EpisodeStore, StoreError
+from panovine.episodes import EpisodeStore, EpisodeWriter, StoreError
 from panovine.montage import view_grid
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -42,10 +43,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
     video.add_argument("path", type=Path, help="the store (a .zarr directory)")
     video.add_argument("--episode", type=int, default=0, help="episode index (default 0)")
     video.add_argument("--out", type=Path, help="output .mp4 or .gif (default STORE_episodeNNN.mp4 in the current folder)")
-    video.add_argument("--fps", type=float, help="frames per second of the video (default: the control rate, i.e. real time)")
+    video.add_argument("--fps", type=float, help="frames per second of the video (default: real time, the control rate / --every)")
     video.add_argument("--every", type=int, default=1, help="use every Nth recorded step (default 1; try 3 for a small gif)")
     video.add_argument("--columns", type=int, default=7, help="views per row of the grid (default 7)")
     video.set_defaults(func=run_video)
+
+    merge = actions.add_parser(
+        "merge",
+        help="append every episode of one or more stores to another (created if missing)",
+        description="Append every episode of the input stores, in order, to OUT (created if missing). "
+        "All stores must have the same camera layout and control rate; JPEGs are copied, not re-encoded.",
+    )
+    merge.add_argument("out", type=Path, help="the store to append to")
+    merge.add_argument("inputs", type=Path, nargs="+", help="stores whose episodes are copied")
+    merge.set_defaults(func=run_merge)
 
 
 def _open(path: Path) -> EpisodeStore:
@@ -225,4 +236,27 @@ def run_video(args: argparse.Namespace) -> int:
     write = _write_gif if out.suffix.lower() == ".gif" else _write_mp4
     width, height = write(out, frames, fps, total)
     print(f"wrote {out} ({total} frames, {width}x{height}, {fps:g} fps)")
+    return 0
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    sources = [_open(path) for path in args.inputs]
+    if args.out.resolve() in {source.path.resolve() for source in sources}:
+        raise CommandError(f"{args.out} is also an input; merge into a new or different store")
+    meta = sources[0].meta
+    for source in sources[1:]:
+        differences = meta.layout_differences(source.meta)
+        if differences:
+            raise CommandError(f"{source.path} does not match {sources[0].path}: " + "; ".join(differences))
+    total = sum(source.num_episodes for source in sources)
+    try:
+        with EpisodeWriter(args.out, meta) as writer, tqdm(total=total, unit="episode", desc=f"merging into {args.out.name}") as bar:
+            for source in sources:
+                for episode in range(source.num_episodes):
+                    writer.copy_episode(source, episode)
+                    bar.update()
+            episodes, frames = len(writer.episodes), writer.num_frames
+    except StoreError as err:
+        raise CommandError(str(err)) from None
+    print(f"{args.out}: appended {total} episodes; it now holds {episodes} episodes, {frames} frames")
     return 0

@@ -1,5 +1,11 @@
 """The demonstration store: episodes recorded at the control rate (15 Hz), written by the simulator's
-`collect` and the real robot's teleop recorder, read by the policy's data loader.
+`collect` and the real robot's teleop recorder, read by the policy's data loader::
+
+    with EpisodeWriter("data/course.zarr", StoreMeta(camera_names, (96, 96))) as writer:
+        with writer.episode(task="course", seed=3) as ep:
+            for ...: ep.add(obs, action)        # Observation, PositionAction: one control step
+            ep.finish(success=True, info={...})   # the episode exists from here on
+    store = EpisodeStore("data/course.zarr")      # store.episodes, .lowdim("action"), .frame(cam, row)
 
 Layout (a zarr v3 directory, readable with plain zarr-python; diffusion-policy's `data/` + `meta/`
 convention)::
@@ -20,7 +26,9 @@ convention)::
 Images: one JPEG per frame in a variable-length-bytes array (zarr-python's `vlen-bytes` codec) rather
 than a custom JPEG codec behind a (N, H, W, 3) uint8 array. A custom codec makes the arrays unreadable
 by any zarr that has not imported this module; with vlen-bytes, `zarr.open_group(p)["data/camera_00"]
-[i:i+1][0]` is a standard JPEG file that any decoder opens. Each frame is its own chunk object, and this
+[i:i+1][0]` is a standard JPEG file that any decoder opens (zarr-python stores the type as its
+`variable_length_bytes` extension, which has no v3 specification yet, so other zarr libraries may not
+read it; a custom codec would be no better there). Each frame is its own chunk object, and this
 module reads and writes those objects straight from and to their files (`data/camera_00/c/<row>`,
 checked at open to be exactly that layout), because zarr-python 3 spends ~1 ms per call on a frame
 whose JPEG takes ~0.1 ms to encode or decode.
@@ -36,8 +44,8 @@ survive a kill during that chunk's rewrite (the writer refuses older zarr). Read
 them before it appends. Durability against power loss (fsync) is not attempted.
 
 Concurrency: one writer per store at a time (an advisory `flock` on the store directory, released by
-the kernel if the writer dies); readers may open the store at any time, also while it is being appended to, and in forked
-DataLoader workers (no open file handles are kept).
+the kernel if the writer dies); readers may open the store at any time, also while it is being
+appended to, and in forked DataLoader workers (no open file handles are kept).
 """
 
 from __future__ import annotations
@@ -352,11 +360,15 @@ class EpisodeStore:
     def __repr__(self) -> str:
         return f"EpisodeStore({str(self.path)!r}: {self.num_episodes} episodes, {self.num_frames} frames)"
 
-    def lowdim(self, name: str) -> np.ndarray:
-        """The committed rows of one low-dimensional array, read from disk on each call."""
+    def lowdim(self, name: str, episode: int | None = None) -> np.ndarray:
+        """The committed rows of one low-dimensional array (only episode `episode`'s rows if given), read
+        from disk on each call."""
         if name not in LOWDIM_NAMES:
             raise KeyError(f"unknown array {name!r}; the store has {', '.join(LOWDIM_NAMES)}")
-        return self._root["data"][name][: self.num_frames]
+        if episode is None:
+            return self._root["data"][name][: self.num_frames]
+        ep = self.episodes[episode]
+        return self._root["data"][name][ep.start : ep.end]
 
     def _check_frame_address(self, camera: int, index: int) -> None:
         if not 0 <= camera < self.meta.num_cameras:
@@ -491,6 +503,8 @@ class EpisodeWriter:
             self._lowdim_arrays = {name: self._data[name] for name in LOWDIM_NAMES}
             self._image_arrays = [self._data[image_array_name(c)] for c in range(meta.num_cameras)]
             self._chunk_dirs = [_check_image_array_layout(self.path, c) for c in range(meta.num_cameras)]
+            for chunk_dir in self._chunk_dirs:
+                chunk_dir.mkdir(exist_ok=True)  # zarr would create it with the first chunk
             self._episode_ends_array = self._root["meta"]["episode_ends"]
             self._trim_to_committed()
             self._remove_zarr_temporary_files()
@@ -555,6 +569,29 @@ class EpisodeWriter:
         self._recording = EpisodeRecording(self, task, int(seed), start=self.num_frames)
         return self._recording
 
+    def copy_episode(self, source: EpisodeStore, episode: int) -> EpisodeInfo:
+        """Append episode `episode` of another store with the same layout, JPEGs byte for byte (merging
+        stores that parallel workers or separate sessions recorded)."""
+        if self._closed or self._recording is not None:
+            raise RuntimeError("copy_episode needs an open writer with no episode being recorded")
+        differences = self.meta.layout_differences(source.meta)
+        if differences:
+            raise LayoutMismatchError(f"{source.path}: layout differs from {self.path}: " + "; ".join(differences))
+        copied = source.episodes[episode]
+        start = self.num_frames
+        record = EpisodeInfo(
+            copied.task, copied.seed, copied.success, start, start + copied.length, copied.info, copied.jpeg_quality
+        )
+        try:
+            for camera in range(self.meta.num_cameras):
+                for offset in range(copied.length):
+                    self._write_frame(camera, start + offset, source.frame_jpeg(camera, copied.start + offset))
+            self._commit(record, {name: source.lowdim(name, episode) for name in LOWDIM_NAMES})
+        except BaseException:
+            self._trim_to_committed()
+            raise
+        return record
+
     def _remove_zarr_temporary_files(self) -> None:
         """zarr writes each object through `NAME.<hex>.partial`; a killed write leaves that file behind.
         Only metadata and low-dimensional chunks go through zarr (see _write_image_block)."""
@@ -572,10 +609,12 @@ class EpisodeWriter:
         ~1 ms per frame, 10x the JPEG encoding. No temporary file is needed: these rows are past the
         committed ones, and a torn file of a killed write is rewritten before its row can commit. The
         arrays' shapes grow at commit."""
-        for camera, chunk_dir in enumerate(self._chunk_dirs):
-            chunk_dir.mkdir(exist_ok=True)  # zarr creates it with the first chunk
+        for camera in range(self.meta.num_cameras):
             for offset, frame in enumerate(block[:, camera]):
-                (chunk_dir / str(start + offset)).write_bytes(pack_frame_chunk(_encode_jpeg(frame, quality)))
+                self._write_frame(camera, start + offset, _encode_jpeg(frame, quality))
+
+    def _write_frame(self, camera: int, row: int, jpeg: bytes) -> None:
+        (self._chunk_dirs[camera] / str(row)).write_bytes(pack_frame_chunk(jpeg))
 
     def _commit(self, record: EpisodeInfo, lowdim: dict[str, np.ndarray]) -> None:
         """Grow the arrays over the episode's rows, write its low-dimensional rows and episode_ends, then
@@ -664,7 +703,7 @@ class EpisodeRecording:
             if value.shape != row_shape:
                 raise ValueError(f"{name} must have shape {row_shape}, got {value.shape}")
             row[name] = value.astype(dtype)
-        self._raise_background_error(wait_for_room=True)
+        self._collect_finished_writes(wait_for_room=True)
         for name, value in row.items():
             self._lowdim_rows[name].append(value)
         self._block[self._block_fill] = frames
@@ -681,7 +720,7 @@ class EpisodeRecording:
         self._block = self._new_block()
         self._block_fill = 0
 
-    def _raise_background_error(self, wait_for_room: bool) -> None:
+    def _collect_finished_writes(self, wait_for_room: bool) -> None:
         while self._pending and (self._pending[0].done() or (wait_for_room and len(self._pending) >= self._MAX_BLOCKS_IN_FLIGHT)):
             self._pending.pop(0).result()  # re-raises an I/O thread failure here, in the recording thread
 

@@ -139,3 +139,30 @@ def test_help_lists_the_actions(capsys):
     text = capsys.readouterr().out
     assert "info" in text and "video" in text
     assert main(["data"]) == 2  # no action: help, not a traceback
+
+
+def test_merge_appends_every_episode_in_order(store_path, tmp_path, capsys):
+    out = tmp_path / "merged.zarr"
+    assert main(["data", "merge", str(out), str(store_path), str(store_path)]) == 0
+    assert "appended 6 episodes; it now holds 6 episodes, 54 frames" in capsys.readouterr().out
+    merged, source = EpisodeStore(out), EpisodeStore(store_path)
+    assert [(e.task, e.seed, e.success) for e in merged.episodes] == 2 * [(t, s, ok) for t, s, ok, _ in EPISODES]
+    assert merged.meta == source.meta
+    assert merged.frame_jpeg(7, 27 + 20) == source.frame_jpeg(7, 20)
+    np.testing.assert_array_equal(merged.lowdim("action")[27:], source.lowdim("action"))
+
+
+def test_merge_refuses_mismatched_inputs_before_writing(store_path, tmp_path, capsys):
+    other = tmp_path / "small.zarr"
+    meta = StoreMeta(camera_names=tuple(f"cam{i:02d}" for i in range(NUM_CAMERAS)), image_size=(24, 32))
+    with EpisodeWriter(other, meta) as writer, writer.episode("course", 0) as ep:
+        obs = _observation(0)
+        ep.add(Observation(obs.t, obs.frames[:, :24, :32], obs.camera_revealed, obs.proprio), PositionAction(0.0, np.zeros(6)))
+        ep.finish(success=True)
+    out = tmp_path / "merged.zarr"
+    assert main(["data", "merge", str(out), str(store_path), str(other)]) == 1
+    err = capsys.readouterr().err
+    assert "small.zarr does not match" in err and "image size 48x64 != 24x32" in err
+    assert not out.exists()
+    assert main(["data", "merge", str(store_path), str(store_path)]) == 1
+    assert "is also an input" in capsys.readouterr().err

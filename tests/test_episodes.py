@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from itertools import count
 from pathlib import Path
 
@@ -32,6 +33,8 @@ from panovine.episodes import (
     StoreError,
     StoreMeta,
     image_array_name,
+    pack_frame_chunk,
+    unpack_frame_chunk,
 )
 from panovine.robot import Observation, PositionAction, Proprio
 
@@ -299,6 +302,55 @@ def test_add_refuses_frames_that_do_not_fit_the_store(tmp_path):
                     bad.add(obs, action)
                     bad.finish(success=True, info={"array": np.zeros(2)})
     assert EpisodeStore(tmp_path / "s.zarr").num_episodes == 1
+
+
+def test_copy_episode_appends_jpegs_byte_for_byte(tmp_path):
+    with EpisodeWriter(tmp_path / "a.zarr", small_meta()) as writer:
+        record_episode(writer, 1)
+        record_episode(writer, 2, success=False)
+    source = EpisodeStore(tmp_path / "a.zarr")
+    with EpisodeWriter(tmp_path / "b.zarr", small_meta()) as writer:
+        record_episode(writer, 3)
+        copied = writer.copy_episode(source, 1)
+        with pytest.raises(LayoutMismatchError, match="camera count 19 != 2"):
+            writer.copy_episode(EpisodeStore(_two_camera_store(tmp_path)), 0)
+    merged = EpisodeStore(tmp_path / "b.zarr")
+    assert [(e.seed, e.success) for e in merged.episodes] == [(3, True), (2, False)]
+    assert copied == merged.episodes[1] and copied.start == episode_length(3)
+    assert_episode_matches(merged, 1)
+    for camera in (0, 18):
+        for offset in range(copied.length):
+            assert merged.frame_jpeg(camera, copied.start + offset) == source.frame_jpeg(camera, source.episodes[1].start + offset)
+    for name in LOWDIM_NAMES:
+        np.testing.assert_array_equal(merged.lowdim(name, 1), source.lowdim(name, 1))
+
+
+def _two_camera_store(tmp_path) -> Path:
+    with EpisodeWriter(tmp_path / "two.zarr", small_meta(num_cameras=2)) as writer:
+        record_episode(writer, 0)
+    return tmp_path / "two.zarr"
+
+
+@settings(max_examples=40, deadline=None)
+@given(payload=st.binary(min_size=1, max_size=3000))
+def test_frame_chunk_is_what_zarr_vlen_bytes_writes_and_reads(payload):
+    """The writer and reader handle image chunks without zarr: both directions must agree with zarr."""
+    assert unpack_frame_chunk(pack_frame_chunk(payload), "test") == payload
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        array = zarr.create_array(
+            Path(tmp) / "a", shape=(2,), chunks=(1,), dtype="variable_length_bytes", compressors=None,
+            chunk_key_encoding={"name": "default", "separator": "/"},
+        )
+        values = np.empty(1, dtype=object)
+        values[0] = payload
+        array[0:1] = values
+        assert (Path(tmp) / "a" / "c" / "0").read_bytes() == pack_frame_chunk(payload)
+        (Path(tmp) / "a" / "c" / "1").write_bytes(pack_frame_chunk(payload[::-1]))
+        assert array[1:2][0] == payload[::-1]
+    for broken in (pack_frame_chunk(payload)[:-1], pack_frame_chunk(payload) + b"x", b"\x02\x00\x00\x00" + pack_frame_chunk(payload)[4:]):
+        with pytest.raises(StoreError, match="not a one-frame|truncated"):
+            unpack_frame_chunk(broken, "test")
 
 
 # ---------------------------------------------------------------------------------------- refusals
