@@ -83,8 +83,12 @@ def _pieces(primitives: list[Primitive], tubes: list[TubeSegments]) -> list[_Pie
 
 @dataclass(frozen=True)
 class _Tiles:
+    """Camera-frame rays by tile; a ray is (x, y, 1), so every dot product with it is linear in x, y."""
+
     pixels: np.ndarray  # (T, TILE*TILE) flat pixel index per tile (edge tiles repeat their last pixel)
-    rays: np.ndarray  # (T, TILE*TILE, 3) camera-frame ray directions, z = 1
+    x: np.ndarray  # (T, TILE*TILE) float32
+    y: np.ndarray  # (T, TILE*TILE) float32
+    length_sq: np.ndarray  # (T, TILE*TILE) float32: x^2 + y^2 + 1
     axis: np.ndarray  # (T, 3) unit cone axis
     cos_half_angle: np.ndarray  # (T,)
     sin_half_angle: np.ndarray  # (T,)
@@ -114,7 +118,17 @@ def _tiles(height: int, width: int, focal: float) -> _Tiles:
     pixels = np.array(pixel_lists)
     all_rays = ray(*np.divmod(np.arange(height * width), width))
     half = np.array(half_angles)
-    return _Tiles(pixels, all_rays[pixels], np.array(axes), np.cos(half), np.sin(half), all_rays)
+    tile_rays = all_rays[pixels].astype(np.float32)
+    return _Tiles(
+        pixels,
+        tile_rays[..., 0],
+        tile_rays[..., 1],
+        np.einsum("trk,trk->tr", tile_rays, tile_rays),
+        np.array(axes),
+        np.cos(half),
+        np.sin(half),
+        all_rays,
+    )
 
 
 def _cull(tiles: _Tiles, centers_cam: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -135,48 +149,55 @@ def _entry(enter_t, exit_t, far: float) -> np.ndarray:
     return np.where(hit, enter_t, np.inf)
 
 
+def _dot_rays(vectors: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(K, R) dot products of camera-frame vectors (K, 3) with the rays (x, y, 1) of their pair."""
+    v = vectors.astype(np.float32)
+    return v[:, 0:1] * x + v[:, 1:2] * y + v[:, 2:3]
+
+
 def _slab(origin, direction, half):
-    """Parameters where a ray crosses the planes -half and +half of one axis (entry first)."""
-    safe = np.where(np.abs(direction) < 1e-12, 1e-12, direction)
-    t1, t2 = (-half - origin) / safe, (half - origin) / safe
+    """Parameters where rays cross the planes -half and +half of one axis, entry first. A ray parallel
+    to the planes gets (-inf, inf) between them and an empty or NaN interval outside: no hit."""
+    t1, t2 = (-half - origin) / direction, (half - origin) / direction
     return np.minimum(t1, t2), np.maximum(t1, t2)
 
 
-def _intersect(pieces: _Pieces, index, origin_rel, rotation_cam, rays, far) -> np.ndarray:
-    """Entry depth (K, R) of R rays (K, R, 3) into piece `index` (K,), for K (camera, tile, piece) pairs.
-    origin_rel: camera origin minus piece centre, in the camera frame (K, 3); rotation_cam: camera from
-    world (K, 3, 3)."""
+@np.errstate(divide="ignore", invalid="ignore")  # parallel rays and misses give inf/NaN: "no hit"
+def _intersect(pieces: _Pieces, index, origin_rel, camera_from_world, x, y, length_sq, far) -> np.ndarray:
+    """Entry depth (K, R) into piece `index` (K,) of the rays (x, y, 1) of K (camera, tile, piece) pairs.
+    origin_rel: camera origin minus piece centre in the camera frame (K, 3). Per-pair terms are formed
+    in float64, per-ray ones in float32 (depth resolution stays below 0.01 mm within 20 m)."""
+    f32 = np.float32
     if pieces.kind == "box":
-        local_from_cam = np.einsum("kji,kjl->kil", pieces.rotation[index], rotation_cam.transpose(0, 2, 1))
-        origin = np.einsum("kij,kj->ki", local_from_cam, origin_rel)
-        direction = np.einsum("kij,krj->kri", local_from_cam, rays)
-        lo, hi = _slab(origin[:, None, :], direction, pieces.extent[index][:, None, :])
-        return _entry(lo.max(axis=-1), hi.min(axis=-1), far)
+        axes_cam = np.einsum("kij,kjl->kil", camera_from_world, pieces.rotation[index])  # local axes as columns
+        origin = np.einsum("kil,ki->kl", axes_cam, origin_rel).astype(f32)
+        half = pieces.extent[index].astype(f32)
+        enter = exit_ = None
+        for axis in range(3):
+            lo, hi = _slab(origin[:, axis : axis + 1], _dot_rays(axes_cam[:, :, axis], x, y), half[:, axis : axis + 1])
+            enter = lo if enter is None else np.maximum(enter, lo)
+            exit_ = hi if exit_ is None else np.minimum(exit_, hi)
+        return _entry(enter, exit_, far)
 
-    dd = np.einsum("krj,krj->kr", rays, rays)
-    od = np.einsum("krj,kj->kr", rays, origin_rel)
-    oo = np.einsum("kj,kj->k", origin_rel, origin_rel)[:, None]
-    radius = pieces.extent[index, 0][:, None]
+    od = _dot_rays(origin_rel, x, y)
+    oo = np.einsum("kj,kj->k", origin_rel, origin_rel)
+    radius_sq = pieces.extent[index, 0] ** 2
     if pieces.kind == "sphere":
-        disc = od**2 - dd * (oo - radius**2)
-        t0 = (-od - np.sqrt(np.maximum(disc, 0.0))) / dd
-        return np.where(disc >= 0, _entry(t0, t0, far), np.inf)
+        disc = od**2 - length_sq * (oo - radius_sq).astype(f32)[:, None]
+        t0 = (-od - np.sqrt(disc)) / length_sq
+        return _entry(t0, t0, far)
 
-    axis = np.einsum("kij,kj->ki", rotation_cam, pieces.axis[index])
-    da = np.einsum("krj,kj->kr", rays, axis)
-    oa = np.einsum("kj,kj->k", origin_rel, axis)[:, None]
-    a = dd - da**2
+    axis_cam = np.einsum("kij,kj->ki", camera_from_world, pieces.axis[index])
+    da = _dot_rays(axis_cam, x, y)
+    oa64 = np.einsum("kj,kj->k", origin_rel, axis_cam)
+    oa = oa64.astype(f32)[:, None]
+    # |o x a|^2 - r^2 in float64: the difference of two large numbers when far along the axis
+    c = (oo - oa64**2 - radius_sq).astype(f32)[:, None]
+    a = length_sq - da**2
     b = od - oa * da
-    c = oo - oa**2 - radius**2
-    disc = b**2 - a * c
-    parallel = a < 1e-12
-    root = np.sqrt(np.maximum(disc, 0.0))
-    safe_a = np.where(parallel, 1.0, a)
-    inside_axis = c < 0  # for a ray parallel to the axis: inside the infinite cylinder or never
-    side_lo = np.where(parallel, np.where(inside_axis, -np.inf, np.inf), (-b - root) / safe_a)
-    side_hi = np.where(parallel, np.where(inside_axis, np.inf, -np.inf), (-b + root) / safe_a)
-    side_lo = np.where(disc >= 0, side_lo, np.inf)
-    cap_lo, cap_hi = _slab(oa, da, pieces.extent[index, 1][:, None])
+    root = np.sqrt(b**2 - a * c)
+    side_lo, side_hi = (-b - root) / a, (-b + root) / a
+    cap_lo, cap_hi = _slab(oa, da, pieces.extent[index, 1].astype(f32)[:, None])
     return _entry(np.maximum(side_lo, cap_lo), np.minimum(side_hi, cap_hi), far)
 
 
@@ -226,30 +247,51 @@ class NumpyRenderer(Renderer):
         views, pixels_per_view = len(world_from_camera), self.height * self.width
         camera_from_world = world_from_camera[:, :3, :3].transpose(0, 2, 1)
         origins = world_from_camera[:, :3, 3]
-        depth = np.full(views * pixels_per_view, np.inf)
-        hits = []  # per kind: (ray, depth, piece) of every entry found
+        depth = np.full(views * pixels_per_view, np.inf, np.float32)
+        winner_kind = np.full(views * pixels_per_view, -1)
+        winner_piece = np.zeros(views * pixels_per_view, np.int64)
         pieces = _pieces(primitives, tubes)
-        for kind_pieces in pieces:
+        per_chunk = max(1, CANDIDATES_PER_CHUNK // tiles.pixels.shape[1])
+        for kind_index, kind_pieces in enumerate(pieces):
             rel_cam = np.einsum("vij,vpj->vpi", camera_from_world, origins[:, None] - kind_pieces.center[None])
             view, tile, piece = np.nonzero(_cull(tiles, -rel_cam, kind_pieces.bounding_radius))
-            per_chunk = max(1, CANDIDATES_PER_CHUNK // tiles.pixels.shape[1])
-            for start in range(0, len(view), per_chunk):
-                v, t, p = (a[start : start + per_chunk] for a in (view, tile, piece))
-                entry = _intersect(kind_pieces, p, rel_cam[v, p], camera_from_world[v], tiles.rays[t], self.far)
-                k, r = np.nonzero(np.isfinite(entry))
-                ray = v[k] * pixels_per_view + tiles.pixels[t[k], r]
-                hits.append((kind_pieces, ray, entry[k, r], p[k]))
-        for _, ray, entry, _ in hits:
-            np.minimum.at(depth, ray, entry)
+            for pairs in _rounds(view * len(tiles.pixels) + tile, per_chunk):
+                v, t, p = view[pairs], tile[pairs], piece[pairs]
+                entry = _intersect(
+                    kind_pieces, p, rel_cam[v, p], camera_from_world[v], tiles.x[t], tiles.y[t], tiles.length_sq[t], self.far
+                )
+                rays = v[:, None] * pixels_per_view + tiles.pixels[t]
+                nearer = entry < depth[rays]
+                rays = rays[nearer]
+                depth[rays] = entry[nearer]
+                winner_kind[rays] = kind_index
+                winner_piece[rays] = np.broadcast_to(p[:, None], nearer.shape)[nearer]
 
         image = np.tile(np.asarray(SKY_RGB, float), (views * pixels_per_view, 1))
-        for kind_pieces, ray, entry, piece in hits:
-            won = entry == depth[ray]
-            ray, entry, piece = ray[won], entry[won], piece[won]
-            view = ray // pixels_per_view
-            direction = np.einsum("nji,nj->ni", camera_from_world[view], tiles.all_rays[ray % pixels_per_view])
-            points = origins[view] + entry[:, None] * direction
+        for kind_index, kind_pieces in enumerate(pieces):
+            rays = np.flatnonzero(winner_kind == kind_index)
+            piece = winner_piece[rays]
+            view = rays // pixels_per_view
+            direction = np.einsum("nji,nj->ni", camera_from_world[view], tiles.all_rays[rays % pixels_per_view])
+            points = origins[view] + depth[rays, None] * direction
             normals = _normals(kind_pieces, piece, points)
-            image[ray] = shade(kind_pieces.color[piece], normals, points, kind_pieces.checker[piece])
+            image[rays] = shade(kind_pieces.color[piece], normals, points, kind_pieces.checker[piece])
         rgb = np.rint(np.clip(image, 0.0, 1.0) * 255).astype(np.uint8)
         return rgb.reshape(views, self.height, self.width, 3)
+
+
+def _rounds(group: np.ndarray, per_chunk: int):
+    """Index arrays over the (camera, tile, piece) pairs, at most `per_chunk` long, in which no
+    (camera, tile) group appears twice: each round updates a pixel's depth at most once, so plain
+    indexed writes need no scatter-min. `group` must be sorted (np.nonzero's order)."""
+    if len(group) == 0:
+        return
+    starts = np.flatnonzero(np.diff(group, prepend=group[0] - 1))
+    rank = np.arange(len(group)) - np.repeat(starts, np.diff(np.append(starts, len(group))))
+    order = np.argsort(rank, kind="stable")
+    round_ends = np.searchsorted(rank[order], np.arange(1, rank.max() + 2))
+    begin = 0
+    for end in round_ends:
+        for chunk in range(begin, end, per_chunk):
+            yield order[chunk : min(chunk + per_chunk, end)]
+        begin = end
