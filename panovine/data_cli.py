@@ -200,7 +200,7 @@ def _write_mp4(path: Path, frames, fps: float, total: int) -> tuple[int, int]:
 
 
 def _write_gif(path: Path, frames, fps: float, total: int) -> tuple[int, int]:
-    from PIL import Image  # Pillow comes with diffusers, a dependency already; only gifs need it
+    from PIL import Image  # only gifs need Pillow
 
     # Palette images (1 byte per pixel): Pillow keeps every gif frame in memory until it writes.
     images = [
