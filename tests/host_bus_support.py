@@ -1,0 +1,136 @@
+"""Helpers for the host link and bus-client tests: a pseudo-terminal the host opens like a USB port, and
+a scripted lead on its master side that answers the way the firmware's lead does (HELLO, ACK, snapshot
+stream). End-to-end tests use the real `panovine firmware-sim` instead (tests/test_host_e2e.py)."""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from panovine import protocol as wire
+
+
+def wait_until(condition: Callable[[], Any], timeout: float, what: str) -> Any:
+    """Poll `condition` until it returns something truthy; AssertionError naming `what` after `timeout`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(0.005)
+
+
+class Pty:
+    """A pseudo-terminal: the test holds the master, the host opens `path` (a symlink to the slave)."""
+
+    def __init__(self, link: Path | None = None):
+        self.master, slave = os.openpty()
+        tty.setraw(slave)  # no echo or line editing before the host opens it
+        self.slave_name = os.ttyname(slave)
+        os.close(slave)
+        self.path = link or Path(self.slave_name)
+        if link is not None:
+            tmp = link.with_name(link.name + ".new")
+            tmp.unlink(missing_ok=True)
+            tmp.symlink_to(self.slave_name)
+            tmp.replace(link)
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self.master, view):]
+
+    def read_available(self, timeout: float = 0.05) -> bytes:
+        readable, _, _ = select.select([self.master], [], [], timeout)
+        if not readable:
+            return b""
+        try:
+            return os.read(self.master, 65536)
+        except OSError:  # EIO: the slave side is not open (yet)
+            time.sleep(timeout)
+            return b""
+
+    def close(self) -> None:
+        if self.master >= 0:
+            os.close(self.master)
+            self.master = -1
+
+
+@dataclass
+class FakeLead:
+    """Lead side of a Pty, scripted: answers HELLO with `hello` (or the raw `hello_frame`), ACKs requests
+    with `ack_result` (None: never), streams `snapshot_rate` snapshots per second, and records every
+    message the host sent."""
+
+    pty: Pty
+    hello: Any = field(default_factory=lambda: wire.HelloReply(schema_hash=wire.SCHEMA_HASH,
+                                                               protocol_version=wire.PROTOCOL_VERSION))
+    hello_frame: Callable[[Any], bytes] | None = None  # HELLO -> raw bytes to answer with
+    ack_result: Any = wire.AckResult.ok
+    snapshot_rate: float = 0.0
+    received: list[tuple[float, wire.Packet]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._decoder = wire.FrameDecoder()
+        self._sequence = 0
+        self._cycle = 0
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> "FakeLead":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+    def send(self, message: Any) -> None:
+        with self._lock:
+            frame = wire.encode(message, sequence=self._sequence)
+            self._sequence = (self._sequence + 1) & 0xFF
+        self.pty.write(frame)
+
+    def messages(self, cls: type) -> list[Any]:
+        with self._lock:
+            return [p.message for _, p in self.received if isinstance(p.message, cls)]
+
+    def timed(self, cls: type) -> list[tuple[float, Any]]:
+        with self._lock:
+            return [(t, p.message) for t, p in self.received if isinstance(p.message, cls)]
+
+    def _run(self) -> None:
+        next_snapshot = time.monotonic()
+        while not self._stop.is_set():
+            data = self.pty.read_available(0.002)
+            now = time.monotonic()
+            for packet in self._decoder.feed(data):
+                with self._lock:
+                    self.received.append((now, packet))
+                self._answer(packet)
+            if self.snapshot_rate and now >= next_snapshot:
+                self._cycle += 1
+                self.send(wire.BusSnapshot(cycle=self._cycle, lead_time_us=int(now * 1e6) & 0xFFFFFFFF))
+                next_snapshot += 1 / self.snapshot_rate
+
+    def _answer(self, packet: wire.Packet) -> None:
+        m = packet.message
+        if isinstance(m, wire.Hello):
+            if self.hello_frame is not None:
+                self.pty.write(self.hello_frame(m))
+            elif self.hello is not None:
+                self.hello.nonce = m.nonce
+                self.send(self.hello)
+        elif isinstance(m, (wire.SetConfig, wire.Estop, wire.ClearEstop, wire.SetNodeConfig)) and self.ack_result is not None:
+            self.send(wire.Ack(acked_type=packet.type_id, acked_sequence=packet.sequence, result=self.ack_result))
+        elif isinstance(m, wire.GetStats):
+            self.send(wire.BusStats(cycles=self._cycle))
