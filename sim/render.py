@@ -14,8 +14,9 @@ Backends (`make_renderer`):
 - "numpy": vectorised ray casting against the same shapes (tube = capsules), with per-tile frustum
   culling so that each ray is only tested against shapes near it (`sim/render_numpy.py`).
 - "auto": "gl" when an EGL context can be made, otherwise "numpy" (the reason is logged once).
-Both backends shade alike (ambient + one wrapped directional light, the same checker) and agree to within
-anti-aliasing-free edge pixels and the tube's faceting.
+Both backends shade alike (ambient + one wrapped directional light, the same checker) and agree except
+along edges (single pixels) and on the tube's outline (GL draws 12-sided rings, numpy exact capsules).
+Straight runs of the tube are merged into single segments first (`tube_segments`), for both backends.
 
 Cameras on the body: a camera sits on the surface of the tube that carries it, so it must never see that
 tube from the inside. Two rules together guarantee it: only surfaces that a ray enters from outside are
@@ -89,8 +90,11 @@ class Primitive:
         if self.texture not in TEXTURES:
             raise ValueError(f"Primitive.texture must be one of {TEXTURES}, got {self.texture!r}")
         _as_array(self, "pose", (4, 4), self.pose)
-        if np.any(_as_array(self, "size", (3,), self.size) <= 0):
-            raise ValueError(f"Primitive.size must be positive, got {self.size}")
+        size = _as_array(self, "size", (3,), self.size)
+        if np.any(size <= 0):
+            raise ValueError(f"Primitive.size must be positive, got {size}")
+        if (self.kind == "cylinder" and size[0] != size[1]) or (self.kind == "sphere" and np.ptp(size) > 0):
+            raise ValueError(f"Primitive.size of a {self.kind} must repeat its radius, got {size}")
         _as_array(self, "color", (3,), self.color)
 
 

@@ -31,8 +31,7 @@ from panovine.sim.render import (
     light_direction,
 )
 
-# Tessellation: llvmpipe's cost grows with triangles x cameras, so meshes are as coarse as still reads
-# round at 320x240 (smooth normals hide the facets).
+# Tessellation: as coarse as still reads round at 320x240 (smooth normals hide the facets).
 CYLINDER_SIDES = 20
 SPHERE_RINGS, SPHERE_SIDES = 10, 20
 TUBE_SIDES = 12
@@ -93,7 +92,13 @@ void main() {
 def _with_shading_constants(source: str) -> str:
     """The shader with the shared shading constants defined after its #version line."""
     version, body = source.strip().split("\n", 1)
-    constants = {"MIN_DEPTH": MIN_DEPTH_M, "CHECKER_SIZE": CHECKER_SIZE_M, "CHECKER_DARK": CHECKER_DARK, "AMBIENT": AMBIENT, "DIFFUSE": DIFFUSE}
+    constants = {
+        "MIN_DEPTH": MIN_DEPTH_M,
+        "CHECKER_SIZE": CHECKER_SIZE_M,
+        "CHECKER_DARK": CHECKER_DARK,
+        "AMBIENT": AMBIENT,
+        "DIFFUSE": DIFFUSE,
+    }
     defines = "".join(f"#define {name} {value:.6f}\n" for name, value in constants.items())
     return f"{version}\n{defines}{body}"
 
@@ -210,11 +215,10 @@ def _add_primitives(mesh: _Mesh, primitives: list[Primitive]) -> None:
         group = [p for p in primitives if p.kind == kind]
         if not group:
             continue
-        scale = np.array([p.size if kind != "sphere" else np.full(3, p.size[0]) for p in group])
         mesh.add_instances(
             unit,
             np.array([p.pose for p in group]),
-            scale,
+            np.array([p.size for p in group]),
             np.array([p.color for p in group]),
             np.array([float(p.texture == "checker") for p in group]),
         )
@@ -335,11 +339,6 @@ class _GrowingBuffer:
         self.buffer = self.ctx.buffer(data, dynamic=True)
         return True
 
-    def release(self) -> None:
-        if self.buffer is not None:
-            self.buffer.release()
-            self.buffer = None
-
 
 class GLRenderer(Renderer):
     backend = "gl"
@@ -352,15 +351,16 @@ class GLRenderer(Renderer):
         self.ctx = moderngl.create_standalone_context(backend="egl", require=330)
         try:
             self.program = self.ctx.program(
-                vertex_shader=_with_shading_constants(_VERTEX_SHADER), fragment_shader=_with_shading_constants(_FRAGMENT_SHADER)
+                vertex_shader=_with_shading_constants(_VERTEX_SHADER),
+                fragment_shader=_with_shading_constants(_FRAGMENT_SHADER),
             )
             self.program["light_towards"].value = tuple(light_direction())
+            self.program["far"].value = self.far
             self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
             self.ctx.front_face = "cw"
             for plane in range(6):
                 self.ctx.enable_direct(_GL_CLIP_DISTANCE0 + plane)
             self.ctx.enable_direct(_GL_DEPTH_CLAMP)
-            self.program["far"].value = self.far
             self._vertices, self._indices, self._instances = (_GrowingBuffer(self.ctx) for _ in range(3))
             self._vao = None
             self._framebuffer = None

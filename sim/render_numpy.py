@@ -39,7 +39,7 @@ _KINDS = ("box", "cylinder", "sphere")
 
 @dataclass
 class _Pieces:
-    """One kind of convex piece in world coordinates; unused fields are empty for a kind."""
+    """One kind of convex piece in world coordinates (fields a kind does not use hold placeholders)."""
 
     kind: str
     center: np.ndarray  # (P, 3)
@@ -68,7 +68,8 @@ def _pieces(primitives: list[Primitive], tubes: list[TubeSegments]) -> list[_Pie
     for tube in tubes:
         dirs, lengths = tube.directions, np.linalg.norm(tube.ends - tube.starts, axis=1)
         for start, direction, length, color in zip(tube.starts, dirs, lengths, tube.colors):
-            rows["cylinder"].append((start + 0.5 * length * direction, np.eye(3), direction, (tube.radius, 0.5 * length, 0.0), color, False))
+            extent = (tube.radius, 0.5 * length, 0.0)
+            rows["cylinder"].append((start + 0.5 * length * direction, np.eye(3), direction, extent, color, False))
         bent = np.flatnonzero(np.einsum("ij,ij->i", dirs[:-1], dirs[1:]) < BEND_NEEDS_SPHERE_COS) + 1
         # A bent node takes the colour of the segment that starts there.
         for node, color in [(0, tube.colors[0]), *((n, tube.colors[n]) for n in bent), (len(dirs), tube.colors[-1])]:
@@ -95,7 +96,7 @@ class _Tiles:
     all_rays: np.ndarray  # (H*W, 3) camera-frame ray per pixel
 
 
-def _tiles(height: int, width: int, focal: float) -> _Tiles:
+def _make_tiles(height: int, width: int, focal: float) -> _Tiles:
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
 
     def ray(row, col):
@@ -138,7 +139,8 @@ def _cull(tiles: _Tiles, centers_cam: np.ndarray, radius: np.ndarray) -> np.ndar
     cos_b = np.sqrt(1.0 - sin_b**2)
     cos_angle = np.einsum("tk,vpk->vtp", tiles.axis, centers_cam) / np.maximum(distance, 1e-12)[:, None, :]
     # angle <= half_angle + asin(r / d)  <=>  cos(angle) >= cos(half_angle + asin(r / d))  (while the sum < pi)
-    cos_limit = tiles.cos_half_angle[None, :, None] * cos_b[:, None] - tiles.sin_half_angle[None, :, None] * sin_b[:, None]
+    cos_half, sin_half = tiles.cos_half_angle[None, :, None], tiles.sin_half_angle[None, :, None]
+    cos_limit = cos_half * cos_b[:, None] - sin_half * sin_b[:, None]
     return (cos_angle >= cos_limit) | (distance <= radius[None])[:, None, :]
 
 
@@ -239,7 +241,8 @@ class NumpyRenderer(Renderer):
 
     def _tiles(self, hfov_deg: float) -> _Tiles:
         if hfov_deg not in self._tiles_for_hfov:
-            self._tiles_for_hfov[hfov_deg] = _tiles(self.height, self.width, focal_length_px(self.width, hfov_deg))
+            focal = focal_length_px(self.width, hfov_deg)
+            self._tiles_for_hfov[hfov_deg] = _make_tiles(self.height, self.width, focal)
         return self._tiles_for_hfov[hfov_deg]
 
     def _render_views(self, primitives, tubes, world_from_camera, hfov_deg) -> np.ndarray:
@@ -257,9 +260,8 @@ class NumpyRenderer(Renderer):
             view, tile, piece = np.nonzero(_cull(tiles, -rel_cam, kind_pieces.bounding_radius))
             for pairs in _rounds(view * len(tiles.pixels) + tile, per_chunk):
                 v, t, p = view[pairs], tile[pairs], piece[pairs]
-                entry = _intersect(
-                    kind_pieces, p, rel_cam[v, p], camera_from_world[v], tiles.x[t], tiles.y[t], tiles.length_sq[t], self.far
-                )
+                rays_xy = tiles.x[t], tiles.y[t], tiles.length_sq[t]
+                entry = _intersect(kind_pieces, p, rel_cam[v, p], camera_from_world[v], *rays_xy, self.far)
                 rays = v[:, None] * pixels_per_view + tiles.pixels[t]
                 nearer = entry < depth[rays]
                 rays = rays[nearer]

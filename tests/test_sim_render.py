@@ -121,7 +121,8 @@ def test_box_face_appears_where_it_projects_with_its_shaded_colour(renderer_for,
 def test_round_primitives_appear_centred_on_their_projection(renderer_for, backend, kind):
     height, width = 48, 48
     color = (0.1, 0.3, 0.9)
-    shape = Primitive(kind, _translation((1.5, -0.3, 0.0)), (0.15, 0.15, 0.25), color)
+    size = (0.15, 0.15, 0.25) if kind == "cylinder" else (0.15, 0.15, 0.15)
+    shape = Primitive(kind, _translation((1.5, -0.3, 0.0)), size, color)
     frame = renderer_for(backend, height, width).render([shape], [], _cameras(LOOK_X))[0]
     focal = focal_length_px(width, 70.0)
     rows, cols = np.nonzero(_not_sky(frame))
@@ -284,6 +285,8 @@ def test_bad_arguments_are_refused_with_the_field_named():
         Primitive("cone", np.eye(4), (1, 1, 1), (1, 1, 1))
     with pytest.raises(ValueError, match="Primitive.pose"):
         Primitive("box", np.eye(3), (1, 1, 1), (1, 1, 1))
+    with pytest.raises(ValueError, match="Primitive.size of a cylinder"):
+        Primitive("cylinder", np.eye(4), (1, 2, 1), (1, 1, 1))
     with pytest.raises(ValueError, match="Primitive.texture"):
         Primitive("box", np.eye(4), (1, 1, 1), (1, 1, 1), texture="wood")
     with pytest.raises(ValueError, match="Tube.colors"):
