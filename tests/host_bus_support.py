@@ -49,6 +49,9 @@ class Pty:
             view = view[os.write(self.master, view):]
 
     def read_available(self, timeout: float = 0.05) -> bytes:
+        if self.master < 0:  # closed by the test: the device is unplugged
+            time.sleep(timeout)
+            return b""
         readable, _, _ = select.select([self.master], [], [], timeout)
         if not readable:
             return b""

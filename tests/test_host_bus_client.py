@@ -1,0 +1,266 @@
+"""BusClient against a scripted lead on a pty: handshake checks, command mapping, the snapshot queue,
+acknowledged requests, keep-alive and the stop-on-exit guarantee. (Against the real firmware
+simulation: tests/test_host_e2e.py.)"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from host_bus_support import FakeLead, Pty, wait_until
+from panovine import protocol as wire
+from panovine.host.bus_client import (
+    SPEC_MISMATCH_ADVICE,
+    AckError,
+    BusClient,
+    BusTimeout,
+    HandshakeTimeout,
+    NotALead,
+    SchemaMismatch,
+    _LeadClock,
+    wire_joint_commands,
+)
+from panovine.host.config import load_example
+from panovine.host.joint_control import JointController, MotorCommand, MotorMode
+
+
+@pytest.fixture
+def pty():
+    p = Pty()
+    yield p
+    p.close()
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_example()
+
+
+def client(pty, **kwargs) -> BusClient:
+    kwargs.setdefault("handshake_timeout", 0.5)
+    return BusClient(str(pty.path), **kwargs)
+
+
+# --- handshake --------------------------------------------------------------------------------------
+
+
+def test_handshake_returns_the_lead_reply(pty):
+    hello = wire.HelloReply(schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION,
+                            firmware=wire.FirmwareVersion(1, 2, 3), bus_baud=2_000_000, node_count=6)
+    with FakeLead(pty, hello=hello) as lead, client(pty) as bus:
+        assert bus.hello.firmware == wire.FirmwareVersion(1, 2, 3)
+        assert bus.hello.bus_baud == 2_000_000
+        assert lead.messages(wire.Hello)[-1].nonce == bus.hello.nonce
+
+
+def test_another_schema_hash_is_refused_naming_both(pty):
+    other = wire.SCHEMA_HASH ^ 0x00C0FFEE
+    hello = wire.HelloReply(schema_hash=other, protocol_version=wire.PROTOCOL_VERSION)
+    with FakeLead(pty, hello=hello), pytest.raises(SchemaMismatch) as err:
+        client(pty).connect()
+    text = str(err.value)
+    assert f"0x{other:08X}" in text and f"0x{wire.SCHEMA_HASH:08X}" in text and SPEC_MISMATCH_ADVICE in text
+
+
+def test_a_foreign_protocol_version_is_refused_by_its_hash(pty):
+    def foreign_reply(hello):  # a v9 firmware whose HELLO_REPLY has grown: only its frozen prefix is readable
+        body = bytes([9, wire.LEAD, wire.HOST, wire.HelloReply.TYPE_ID, 0, 90])
+        payload = (0xDEADBEEF).to_bytes(4, "little") + bytes([9, 4, 0, 1]) + bytes(82)
+        body += payload
+        return wire.cobs_encode(body + wire.crc16(body).to_bytes(2, "little")) + b"\0"
+
+    with FakeLead(pty, hello_frame=foreign_reply), pytest.raises(SchemaMismatch) as err:
+        client(pty).connect()
+    assert "0xDEADBEEF (protocol v9)" in str(err.value) and "firmware 4.0.1" in str(err.value)
+    assert SPEC_MISMATCH_ADVICE in str(err.value)
+
+
+def test_silence_and_noise_are_told_apart(pty):
+    with FakeLead(pty, hello=None), pytest.raises(HandshakeTimeout, match="no answer from .* within 0.3 s"):
+        client(pty, handshake_timeout=0.3).connect()
+    with FakeLead(pty, hello_frame=lambda hello: b"AT+OK\r\n\0" * 3), pytest.raises(NotALead, match="not a PanoVine lead"):
+        client(pty, handshake_timeout=0.3).connect()
+
+
+def test_handshake_survives_a_lead_that_misses_the_first_hello(pty):
+    answered = []
+
+    def second_only(hello):
+        answered.append(hello.nonce)
+        if len(answered) == 1:
+            return b""
+        return wire.encode(wire.HelloReply(schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION,
+                                           nonce=hello.nonce))
+
+    with FakeLead(pty, hello_frame=second_only), client(pty, handshake_timeout=1.0) as bus:
+        assert len(answered) >= 2 and bus.hello.nonce == answered[0]
+
+
+# --- commands ----------------------------------------------------------------------------------------
+
+
+def test_joint_controller_output_lands_on_each_motors_entry(config):
+    angles = np.radians([10, -20, 30, -40, 5, 0])
+    commands = JointController(config).position(angles)
+    message = wire_joint_commands(commands.motors)
+    for motor in commands.motors:
+        entry = message.nodes[motor.node - 1].motor[motor.channel]
+        assert entry.mode == wire.MotorMode.position
+        assert entry.target_ticks == motor.target_ticks
+        assert entry.max_duty == round(motor.max_duty * 10_000)
+    joint = config.joints[2]
+    assert message.nodes[joint.primary.node - 1].motor[joint.primary.channel].target_ticks == \
+        round(joint.encoder_to_angle.inverse(math.radians(30)))
+    assert message.nodes[joint.antagonist.node - 1].motor[joint.antagonist.channel].target_ticks == \
+        -round(joint.encoder_to_angle.inverse(math.radians(30)))
+    wire.encode(message)  # every entry is in its declared range
+
+
+@settings(max_examples=50, deadline=None)
+@given(node=st.integers(1, 6), channel=st.integers(0, 1), duty=st.floats(-1, 1), ms=st.integers(0, 60000))
+def test_a_pulse_for_one_motor_brakes_every_other(node, channel, duty, ms):
+    message = wire_joint_commands([MotorCommand(node, channel, MotorMode.PWM_PULSE, duty=duty, pulse_ms=ms)])
+    decoded = wire.FrameDecoder().feed(wire.encode(message))[0].message
+    for n, entry in enumerate(decoded.nodes, start=1):
+        for c, m in enumerate(entry.motor):
+            if (n, c) == (node, channel):
+                assert m.mode == wire.MotorMode.pwm_pulse and m.pulse_ms == ms
+                assert abs(m.duty / 10_000 - duty) <= 0.5 / 10_000
+            else:
+                assert m.mode == wire.MotorMode.brake
+
+
+def test_bad_motor_commands_are_refused():
+    with pytest.raises(ValueError, match="commanded twice"):
+        wire_joint_commands([MotorCommand(1, 0, MotorMode.BRAKE), MotorCommand(1, 0, MotorMode.COAST)])
+    with pytest.raises(ValueError, match="no motor node 7"):
+        wire_joint_commands([MotorCommand(7, 0, MotorMode.BRAKE)])
+    with pytest.raises(ValueError, match="duty must be within"):
+        wire_joint_commands([MotorCommand(1, 0, MotorMode.PWM_PULSE, duty=1.5, pulse_ms=10)])
+
+
+def test_pressure_is_sent_in_regulator_millivolts(pty, config):
+    with FakeLead(pty) as lead, client(pty, config=config) as bus:
+        setpoint = bus.set_pressure(20.0)
+        wait_until(lambda: lead.messages(wire.PressureSetpoint), 2, "PRESSURE_SETPOINT")
+        assert lead.messages(wire.PressureSetpoint)[-1].setpoint_mv == setpoint.millivolts
+        assert setpoint.millivolts == pytest.approx(20.0 / 206.84 * 10_000, abs=3)
+        assert bus.set_pressure(500.0).clamped
+
+
+def test_acknowledged_requests(pty):
+    with FakeLead(pty) as lead, client(pty) as bus:
+        ack = bus.estop()
+        assert ack.acked_type == wire.Estop.TYPE_ID and ack.result == wire.AckResult.ok
+        bus.clear_estop()
+        bus.set_node_config(3, wire.NodeConfigData(address=4))
+        assert lead.messages(wire.SetNodeConfig)[-1].config.address == 4
+        lead.ack_result = wire.AckResult.not_permitted
+        with pytest.raises(AckError, match="refused SET_CONFIG: not_permitted"):
+            bus.set_config(wire.SetConfig())
+        lead.ack_result = None
+        with pytest.raises(AckError, match="did not acknowledge ESTOP within 0.2 s"):
+            bus.estop(timeout=0.2)
+
+
+def test_stats_on_request(pty):
+    with FakeLead(pty, snapshot_rate=200) as lead, client(pty) as bus:
+        bus.next_snapshot(timeout=1)
+        stats = bus.request_stats()
+        assert lead.messages(wire.GetStats)
+        assert stats.message.cycles >= 1 and bus.latest_stats is stats
+
+
+# --- readback ----------------------------------------------------------------------------------------
+
+
+def test_a_slow_consumer_loses_the_oldest_snapshots_and_is_told(pty):
+    with FakeLead(pty, snapshot_rate=500) as lead, client(pty, queue_size=16) as bus:
+        wait_until(lambda: bus.snapshot_count >= 40, 3, "40 snapshots")
+        queued = bus.drain_snapshots()
+        assert len(queued) == 16
+        cycles = [q.snapshot.cycle for q in queued]
+        assert cycles == list(range(cycles[0], cycles[0] + 16))  # the newest, in order
+        assert bus.dropped_snapshots == cycles[0] - 1  # everything older was dropped and counted
+        assert bus.latest.snapshot.cycle >= cycles[-1]
+        item = bus.next_snapshot(timeout=1)
+        assert item.snapshot.cycle > cycles[-1]
+        assert item.host_time <= time.monotonic()
+        lead.snapshot_rate = 0
+        bus.drain_snapshots()
+        with pytest.raises(BusTimeout, match="no BUS_SNAPSHOT"):
+            bus.next_snapshot(timeout=0.1)
+
+
+def test_lead_clock_unwraps_across_the_32_bit_wrap():
+    clock = _LeadClock()
+    raw = [0xFFFF_0000, 0xFFFF_FFF0, 0x10, 0x2000, 0xFFFF_FF00, 0x100]
+    seconds = [clock.seconds(r) for r in raw]
+    assert seconds[2] == pytest.approx((0x1_0000_0010) * 1e-6)
+    assert seconds[5] == pytest.approx((0x2_0000_0100) * 1e-6)
+    assert seconds[:4] == sorted(seconds[:4])
+
+
+# --- safety ------------------------------------------------------------------------------------------
+
+
+def test_keepalive_repeats_the_last_command_and_never_lengthens_a_pulse(pty):
+    with FakeLead(pty) as lead, client(pty, keepalive_period=0.05) as bus:
+        time.sleep(0.2)
+        assert not lead.messages(wire.JointCommands)  # nothing commanded yet: nothing to keep alive
+        bus.send_motor_commands([MotorCommand(2, 1, MotorMode.PWM_PULSE, duty=0.5, pulse_ms=300),
+                                 MotorCommand(4, 0, MotorMode.POSITION, target_ticks=1234, max_duty=0.5)])
+        wait_until(lambda: len(lead.messages(wire.JointCommands)) >= 12, 3, "keep-alives")
+        sent = lead.timed(wire.JointCommands)
+        first_time = sent[0][0]
+        gaps = np.diff([t for t, _ in sent])
+        assert gaps.max() < 0.2  # well inside the lead's 250 ms host timeout
+        for t, message in sent:
+            assert message.nodes[3].motor[0].target_ticks == 1234
+            pulse = message.nodes[1].motor[1]
+            elapsed_ms = (t - first_time) * 1000
+            if pulse.mode == wire.MotorMode.pwm_pulse:
+                assert pulse.pulse_ms <= 300 - elapsed_ms + 20  # ends when the first one would have
+            else:
+                assert pulse.mode == wire.MotorMode.brake and elapsed_ms > 250
+        assert sent[-1][1].nodes[1].motor[1].mode == wire.MotorMode.brake
+
+
+def test_leaving_the_block_by_an_exception_brakes_every_motor(pty):
+    with FakeLead(pty) as lead:
+        with pytest.raises(RuntimeError, match="control loop crashed"):
+            with client(pty) as bus:
+                bus.send_motor_commands([MotorCommand(1, 0, MotorMode.POSITION, target_ticks=500, max_duty=0.3)])
+                raise RuntimeError("control loop crashed")
+        last = wait_until(lambda: lead.messages(wire.JointCommands)[-1:] and
+                          lead.messages(wire.JointCommands)[-1].nodes[0].motor[0].mode == wire.MotorMode.brake
+                          and lead.messages(wire.JointCommands)[-1], 2, "the stop command")
+        assert all(m.mode == wire.MotorMode.brake for node in last.nodes for m in node.motor)
+        count = len(lead.messages(wire.JointCommands))
+        time.sleep(0.3)
+        assert len(lead.messages(wire.JointCommands)) == count  # closed: no keep-alive after exit
+
+
+def test_after_a_reconnect_the_client_handshakes_again_and_forgets_the_last_command(tmp_path):
+    path = tmp_path / "lead"
+    first = Pty(link=path)
+    with FakeLead(first) as lead, BusClient(str(path), keepalive_period=0.05) as bus:
+        bus.send_motor_commands([MotorCommand(1, 0, MotorMode.POSITION, target_ticks=500, max_duty=0.3)])
+        wait_until(lambda: len(lead.messages(wire.JointCommands)) >= 3, 2, "keep-alives")
+        first.close()
+        second = Pty(link=path)
+        try:
+            with FakeLead(second) as relead:
+                wait_until(lambda: relead.messages(wire.Hello) and bus.hello.nonce == relead.messages(wire.Hello)[-1].nonce,
+                           3, "the second handshake")
+                time.sleep(0.3)
+                assert not relead.messages(wire.JointCommands)  # the robot stays stopped until commanded
+                bus.stop_motors()
+                wait_until(lambda: relead.messages(wire.JointCommands), 2, "commands to the new lead")
+        finally:
+            second.close()
