@@ -44,6 +44,8 @@ class Pty:
             tmp.replace(link)
 
     def write(self, data: bytes) -> None:
+        if self.master < 0:  # unplugged: the bytes go nowhere
+            return
         view = memoryview(data)
         while view:
             view = view[os.write(self.master, view):]
@@ -80,6 +82,7 @@ class FakeLead:
     ack_result: Any = wire.AckResult.ok
     snapshot_rate: float = 0.0
     received: list[tuple[float, wire.Packet]] = field(default_factory=list)
+    sent: list[bytes] = field(default_factory=list)  # every frame this lead wrote, in order
 
     def __post_init__(self) -> None:
         self._decoder = wire.FrameDecoder()
@@ -101,7 +104,8 @@ class FakeLead:
         with self._lock:
             frame = wire.encode(message, sequence=self._sequence)
             self._sequence = (self._sequence + 1) & 0xFF
-        self.pty.write(frame)
+            self.sent.append(frame)
+            self.pty.write(frame)
 
     def messages(self, cls: type) -> list[Any]:
         with self._lock:

@@ -1,0 +1,593 @@
+"""`panovine bus`: diagnose the robot bus through the lead's USB serial port (or `panovine firmware-sim`'s pty).
+
+    panovine bus scan    --port P                       which nodes answer, firmware, reset causes
+    panovine bus monitor --port P [--duration S]        live table of every node
+    panovine bus jog     --port P --node N --motor M --duty D --ms T
+    panovine bus stats   --port P [--duration S]        counters, cycle rate, latency histogram
+    panovine bus capture --port P FILE [--duration S]   raw bytes with timestamps
+    panovine bus decode  FILE                           a capture as a table of frames
+    panovine bus set-address --port P --node OLD --to NEW
+
+Every command prints for people by default and one JSON object with --json (monitor: one per refresh).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from panovine import protocol as wire
+from panovine.cli import CommandError
+from panovine.host.bus_client import BusClient, BusError, TimedSnapshot, firmware_text
+from panovine.host.capture import FRAME_TABLE_HEADER, CaptureError, CaptureWriter, decode_capture, frame_line, frame_record
+from panovine.host.config import EXAMPLE_CONFIG, ConfigError, JointConfig, RobotConfig
+from panovine.host.joint_control import MotorCommand, MotorMode
+from panovine.host.serial_link import LinkError, SerialLink
+
+PORT_ENV = "PANOVINE_PORT"
+NODES = range(1, wire.SPEC.constants["num_locals"] + 1)
+MOTORS = range(wire.SPEC.constants["motors_per_node"])
+# NodeConfigData of a fresh local (firmware/lib/panovine_node config_store.cpp): what set-address keeps
+# for the settings it is not told, because the host cannot read a node's stored config.
+FIRMWARE_NODE_DEFAULTS = dict(command_timeout_ms=200, position_deadband_ticks=20, position_gain=0.0005,
+                              stall_timeout_ms=1000, encoder_jump_limit=512)
+# Latency histogram bin edges, ms over the fastest snapshot of the window.
+LATENCY_EDGES_MS = (0.0, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, math.inf)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.description = (
+        "Diagnose the robot bus through the lead's USB serial port. Against the simulation, run "
+        "`panovine firmware-sim --nodes 6 --link /tmp/panovine-lead` in another terminal and pass "
+        "--port /tmp/panovine-lead (or set PANOVINE_PORT)."
+    )
+    actions = parser.add_subparsers(metavar="ACTION")
+
+    def action(name: str, help_: str, description: str, *, port: bool = True) -> argparse.ArgumentParser:
+        p = actions.add_parser(name, help=help_, description=description)
+        if port:
+            p.add_argument("--port", default=os.environ.get(PORT_ENV),
+                           help=f"the lead's serial port, e.g. /dev/ttyACM0 or firmware-sim's --link path (default: ${PORT_ENV})")
+            p.add_argument("--timeout", type=_positive, default=1.0, help="seconds to wait for the lead to answer HELLO (default 1)")
+        p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+        return p
+
+    p = action("scan", "handshake, then list which nodes answer with their firmware and reset cause",
+               "Handshake with the lead; print its firmware, packet spec hash and bus rate, and for every "
+               "address 1-6 whether a node answers, its firmware version and why it last reset.")
+    p.set_defaults(func=run_scan)
+
+    p = action("monitor", "live table of every node: encoders, angles, IMU, status, data age, cycle rate",
+               "Live table of every node (encoder ticks and calibrated angle, IMU quaternion, applied duty, "
+               "status flags, data age) and the bus cycle rate, updated in place. Ctrl-C ends it.")
+    _config_argument(p)
+    p.add_argument("--duration", type=_positive, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--refresh", type=_positive, default=10.0, help="table updates per second (default 10)")
+    p.set_defaults(func=run_monitor)
+
+    p = action("jog", "drive one motor for one PWM pulse, then print its encoder change",
+               "Drive one motor with one PWM pulse (every other motor brakes), wait for it to end, and print "
+               "how far that motor's encoder moved.")
+    p.add_argument("--node", type=int, required=True, choices=NODES, metavar="N", help="node address, 1-6")
+    p.add_argument("--motor", type=int, required=True, choices=MOTORS, metavar="M", help="motor channel, 0 or 1")
+    p.add_argument("--duty", type=_duty, required=True, help="signed duty, a fraction of full scale in [-1, 1]")
+    p.add_argument("--ms", type=_pulse_ms, required=True, help="pulse length in ms (1-60000)")
+    p.add_argument("--settle", type=_positive, default=0.1, help="seconds to wait after the pulse before reading (default 0.1)")
+    p.set_defaults(func=run_jog)
+
+    p = action("stats", "per-node counters, cycle rate and snapshot latency over a time window",
+               "Watch the bus for a while: cycle rate, snapshots lost on the link, every node's counters "
+               "(lead's view and the node's own) over the window, and a histogram of snapshot latency. "
+               "Lead and host clocks are not synchronised, so latency is measured over the fastest snapshot "
+               "of the window (its jitter and queueing, not the fixed transport delay).")
+    p.add_argument("--duration", type=_positive, default=2.0, help="seconds to watch (default 2)")
+    p.set_defaults(func=run_stats)
+
+    p = action("capture", "record the raw bytes of the link, both directions, with timestamps",
+               "Record every byte the lead sends (and the one HELLO this command sends) with host timestamps, "
+               "for `panovine bus decode`. Ctrl-C ends it.")
+    p.add_argument("file", type=Path, help="capture file to write")
+    p.add_argument("--duration", type=_positive, help="stop after this many seconds (default: until Ctrl-C)")
+    p.set_defaults(func=run_capture)
+
+    p = action("decode", "decode a capture offline into a table of frames (corrupt frames shown as such)",
+               "Decode a capture file into one line per frame: time, direction, route, type, sequence and "
+               "content; frames that fail a check are shown as CORRUPT with the check they failed.", port=False)
+    p.add_argument("file", type=Path, help="capture file written by `panovine bus capture`")
+    p.set_defaults(func=run_decode)
+
+    p = action("set-address", "store a new bus address in a local node",
+               "Store a new address in the local node that answers at --node. The host cannot read a node's "
+               "other stored settings, so they are written too: the firmware defaults unless given here.")
+    p.add_argument("--node", type=int, required=True, choices=NODES, metavar="OLD", help="the node's current address")
+    p.add_argument("--to", type=int, required=True, choices=NODES, metavar="NEW", help="the address to store")
+    for name, value in FIRMWARE_NODE_DEFAULTS.items():
+        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value,
+                       help=f"stored with the address (default {value})")
+    p.set_defaults(func=run_set_address)
+
+
+# --- argument types --------------------------------------------------------------------------------
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
+def _duty(text: str) -> float:
+    value = _number(text)
+    if not -1 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"duty is a fraction of full scale in [-1, 1], got {text}")
+    return value
+
+
+def _pulse_ms(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number of ms: {text!r}") from None
+    if not 1 <= value <= 60000:
+        raise argparse.ArgumentTypeError(f"pulse length must be 1-60000 ms, got {value}")
+    return value
+
+
+def _config_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=EXAMPLE_CONFIG,
+                   help="robot config for calibrated angles and pressure (default: the example robot)")
+
+
+def _load_config(path: Path) -> RobotConfig:
+    try:
+        return RobotConfig.load(path)
+    except ConfigError as err:
+        raise CommandError(str(err)) from None
+
+
+# --- sessions ----------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _bus(args: argparse.Namespace, **kwargs: Any) -> Iterator[BusClient]:
+    """A connected BusClient; every link or bus failure becomes one CommandError line."""
+    port = _port(args)
+    try:
+        with BusClient(port, handshake_timeout=args.timeout, **kwargs) as bus:
+            yield bus
+    except (LinkError, BusError) as err:
+        raise CommandError(str(err)) from None
+
+
+def _port(args: argparse.Namespace) -> str:
+    if not args.port:
+        raise CommandError(f"no port: pass --port (e.g. /dev/ttyACM0, or the --link path of `panovine firmware-sim`) "
+                           f"or set {PORT_ENV}")
+    return args.port
+
+
+def _emit(args: argparse.Namespace, data: dict, text: str) -> None:
+    print(json.dumps(data) if args.json else text, flush=True)
+
+
+def _enum_name(value: Any) -> str:
+    return value.name if hasattr(value, "name") and value.name else str(int(value))
+
+
+def _flag_names(value: Any, cls: type) -> list[str]:
+    return [member.name for member in cls if member & value]
+
+
+def _first_snapshot(bus: BusClient, timeout: float) -> TimedSnapshot:
+    try:
+        return bus.next_snapshot(timeout)
+    except BusError:
+        raise CommandError(f"the lead at {bus.port} answers HELLO but sends no BUS_SNAPSHOT within {timeout:g} s") from None
+
+
+# --- scan ---------------------------------------------------------------------------------------------
+
+
+def run_scan(args: argparse.Namespace) -> int:
+    with _bus(args) as bus:
+        hello = bus.hello
+        enabled = [n for n in NODES if hello.enabled_mask >> (n - 1) & 1]
+        if sum(info.present for info in hello.nodes) < len(enabled):
+            time.sleep(0.3)  # a lead that just booted may still be probing: ask once more
+            hello = bus.handshake()
+    nodes = [{
+        "address": address,
+        "present": bool(info.present),
+        "enabled": address in enabled,
+        "firmware": firmware_text(info.firmware) if info.present else None,
+        "reset_cause": _enum_name(info.reset_cause) if info.present else None,
+    } for address, info in zip(NODES, hello.nodes)]
+    lead = {
+        "firmware": firmware_text(hello.firmware),
+        "schema_hash": hello.schema_hash,
+        "protocol_version": hello.protocol_version,
+        "reset_cause": _enum_name(hello.reset_cause),
+        "bus_baud": hello.bus_baud,
+        "cycle_period_us": hello.cycle_period_us,
+    }
+    period = "as fast as the wire allows" if not hello.cycle_period_us else f"period {hello.cycle_period_us} us"
+    lines = [
+        f"lead on {args.port}: firmware {lead['firmware']}, packet spec 0x{hello.schema_hash:08X} "
+        f"(protocol v{hello.protocol_version}), bus {hello.bus_baud / 1e6:g} Mbaud, {period}, "
+        f"reset cause {lead['reset_cause']}",
+        f"{'node':>4}  {'answers':<8} {'firmware':<9} reset cause",
+    ]
+    for n in nodes:
+        answers = "yes" if n["present"] else ("no" if n["enabled"] else "disabled")
+        lines.append(f"{n['address']:>4}  {answers:<8} {n['firmware'] or '-':<9} {n['reset_cause'] or '-'}")
+    present = sum(n["present"] for n in nodes)
+    lines.append(f"{present} of {len(nodes)} nodes answer")
+    _emit(args, {"port": args.port, "lead": lead, "nodes": nodes}, "\n".join(lines))
+    return 0
+
+
+# --- monitor ------------------------------------------------------------------------------------------
+
+
+class _Calibration:
+    """Per-encoder angle through the robot config: the joint whose motor (node, channel) carries it."""
+
+    def __init__(self, config: RobotConfig):
+        self._by_motor: dict[tuple[int, int], tuple[JointConfig, int]] = {
+            (m.node, m.channel): (joint, m.sign) for joint in config.joints for m in joint.motors
+        }
+
+    def degrees(self, node: int, channel: int, ticks: int) -> float | None:
+        found = self._by_motor.get((node, channel))
+        if found is None:
+            return None
+        joint, sign = found
+        return math.degrees(joint.encoder_to_angle(sign * ticks))
+
+
+class _RateMeter:
+    """Snapshots per second over the last `window` seconds."""
+
+    def __init__(self, window: float = 1.0):
+        self.window = window
+        self._times: collections.deque[float] = collections.deque()
+
+    def add(self, t: float) -> None:
+        self._times.append(t)
+        while self._times[0] < t - self.window:
+            self._times.popleft()
+
+    @property
+    def rate(self) -> float:
+        if len(self._times) < 2:
+            return 0.0
+        return (len(self._times) - 1) / max(self._times[-1] - self._times[0], 1e-9)
+
+
+def _monitor_state(bus: BusClient, item: TimedSnapshot, calibration: _Calibration, rate: float) -> dict:
+    snap = item.snapshot
+    nodes = []
+    for address, node in zip(NODES, snap.nodes):
+        q = [v / 16384 for v in node.imu_quat]
+        nodes.append({
+            "address": address,
+            "present": bool(node.present),
+            "encoder_ticks": list(node.encoder_ticks),
+            "encoder_deg": [calibration.degrees(address, ch, t) for ch, t in zip(MOTORS, node.encoder_ticks)],
+            "applied_duty": [d / 10_000 for d in node.applied_duty],
+            "imu_quat": q,
+            "status": _flag_names(node.status, wire.NodeStatus),
+            "age_ms": node.age_us / 1000,
+        })
+    return {
+        "cycle": snap.cycle,
+        "cycle_rate_hz": rate,
+        "lead_status": _flag_names(snap.lead_status, wire.LeadStatus),
+        "pressure_kpa": bus.pressure_kpa(item),
+        "dropped_snapshots": bus.dropped_snapshots,
+        "nodes": nodes,
+    }
+
+
+def _monitor_table(port: str, state: dict) -> Any:
+    from rich.table import Table
+
+    lead = ", ".join(state["lead_status"]) or "ok"
+    table = Table(title=f"{port}: cycle {state['cycle']}, {state['cycle_rate_hz']:.0f} cycles/s, "
+                        f"pressure {state['pressure_kpa']:.1f} kPa, lead {lead}", title_justify="left")
+    for name in ("node", "enc0 ticks", "enc0 deg", "enc1 ticks", "enc1 deg", "duty0", "duty1", "IMU w x y z", "age ms", "status"):
+        table.add_column(name, justify="left" if name in ("status", "IMU w x y z") else "right")
+    for n in state["nodes"]:
+        if not n["present"]:
+            table.add_row(str(n["address"]), "-", "-", "-", "-", "-", "-", "-", f"{n['age_ms']:.0f}", "[red]missing[/red]")
+            continue
+        deg = [f"{d:+.1f}" if d is not None else "-" for d in n["encoder_deg"]]
+        table.add_row(
+            str(n["address"]), str(n["encoder_ticks"][0]), deg[0], str(n["encoder_ticks"][1]), deg[1],
+            f"{n['applied_duty'][0]:+.2f}", f"{n['applied_duty'][1]:+.2f}",
+            " ".join(f"{v:+.2f}" for v in n["imu_quat"]), f"{n['age_ms']:.1f}", ", ".join(n["status"]) or "ok",
+        )
+    return table
+
+
+def run_monitor(args: argparse.Namespace) -> int:
+    calibration = _Calibration(config := _load_config(args.config))
+    with _bus(args, config=config) as bus:
+        item = _first_snapshot(bus, 1.0)
+        meter = _RateMeter()
+        meter.add(item.host_time)
+        end = math.inf if args.duration is None else time.monotonic() + args.duration
+
+        def update() -> dict:
+            nonlocal item
+            for item in bus.drain_snapshots():
+                meter.add(item.host_time)
+            return _monitor_state(bus, item, calibration, meter.rate)
+
+        try:
+            if args.json:
+                while time.monotonic() < end:
+                    time.sleep(min(1 / args.refresh, max(0.0, end - time.monotonic())))
+                    print(json.dumps(update()), flush=True)
+            else:
+                from rich.console import Console
+                from rich.live import Live
+
+                console = Console()
+                if not console.is_terminal:
+                    console = Console(width=150)  # a log file gets the whole table, not a cut-down one
+                with Live(_monitor_table(args.port, update()), console=console, refresh_per_second=args.refresh) as live:
+                    while time.monotonic() < end:
+                        time.sleep(min(1 / args.refresh, max(0.0, end - time.monotonic())))
+                        live.update(_monitor_table(args.port, update()))
+        except KeyboardInterrupt:
+            pass  # Ctrl-C is how a live view ends
+    return 0
+
+
+# --- jog ------------------------------------------------------------------------------------------------
+
+
+def run_jog(args: argparse.Namespace) -> int:
+    with _bus(args) as bus:
+        before = _first_snapshot(bus, 1.0)
+        bus.drain_snapshots()
+        before = bus.latest or before
+        node = before.snapshot.nodes[args.node - 1]
+        if not node.present:
+            raise CommandError(f"node {args.node} does not answer on the bus (see `panovine bus scan`)")
+        lead_flags = _flag_names(before.snapshot.lead_status, wire.LeadStatus)
+        if "estop" in lead_flags:
+            raise CommandError("the lead is e-stopped: nothing would move (clear the e-stop first)")
+        bus.send_motor_commands([MotorCommand(args.node, args.motor, MotorMode.PWM_PULSE, duty=args.duty, pulse_ms=args.ms)])
+        time.sleep(args.ms / 1000 + args.settle)
+        bus.drain_snapshots()
+        after = bus.latest
+    ticks_before = list(before.snapshot.nodes[args.node - 1].encoder_ticks)
+    ticks_after = list(after.snapshot.nodes[args.node - 1].encoder_ticks)
+    change = ticks_after[args.motor] - ticks_before[args.motor]
+    data = {"node": args.node, "motor": args.motor, "duty": args.duty, "ms": args.ms,
+            "ticks_before": ticks_before, "ticks_after": ticks_after, "change": change}
+    text = (f"node {args.node} motor {args.motor}: {args.duty:+.2f} duty for {args.ms} ms moved encoder {args.motor} "
+            f"{ticks_before[args.motor]} -> {ticks_after[args.motor]} ({change:+d} ticks)")
+    if change == 0:
+        text += "\nno movement: check the motor's power, wiring and the node's status flags (`panovine bus monitor`)"
+    _emit(args, data, text)
+    return 0
+
+
+# --- stats ----------------------------------------------------------------------------------------------
+
+
+def _progress(total: float, desc: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=round(total, 1), desc=desc, unit="s", leave=False, file=sys.stderr, disable=None,
+                bar_format="{desc}: {bar} {n:.1f}/{total:.1f} s")
+
+
+def _watch(bus: BusClient, duration: float, desc: str) -> list[TimedSnapshot]:
+    """Every snapshot over `duration` seconds, with a progress bar on a terminal."""
+    items: list[TimedSnapshot] = []
+    start = time.monotonic()
+    with _progress(duration, desc) as bar:
+        while (elapsed := time.monotonic() - start) < duration:
+            time.sleep(min(0.05, duration - elapsed))
+            items += bus.drain_snapshots()
+            bar.n = round(min(elapsed, duration), 1)
+            bar.refresh()
+    return items + bus.drain_snapshots()
+
+
+def _difference(after: Any, before: Any) -> dict[str, int]:
+    start = dict(wire.flatten(before))
+    return {path: value - start[path] for path, value in wire.flatten(after)}
+
+
+def _latency_histogram(items: list[TimedSnapshot]) -> dict:
+    offsets = np.array([i.host_time - i.lead_time for i in items])
+    latency_ms = (offsets - offsets.min()) * 1000 if offsets.size else offsets
+    counts, _ = np.histogram(latency_ms, bins=np.array(LATENCY_EDGES_MS))
+    bins = [{"from_ms": lo, "to_ms": None if math.isinf(hi) else hi, "count": int(c)}
+            for lo, hi, c in zip(LATENCY_EDGES_MS, LATENCY_EDGES_MS[1:], counts)]
+    pct = (lambda q: float(np.percentile(latency_ms, q))) if latency_ms.size else (lambda q: 0.0)
+    return {"bins": bins, "p50_ms": pct(50), "p99_ms": pct(99), "max_ms": pct(100)}
+
+
+def run_stats(args: argparse.Namespace) -> int:
+    with _bus(args) as bus:
+        _first_snapshot(bus, 1.0)
+        first = bus.request_stats(timeout=1.0).message
+        items = _watch(bus, args.duration, "watching the bus")
+        last = bus.request_stats(timeout=1.0).message
+        dropped = bus.dropped_snapshots
+    if not items:
+        raise CommandError(f"no BUS_SNAPSHOT from {args.port} during {args.duration:g} s")
+    cycles = [i.snapshot.cycle for i in items]
+    span = items[-1].host_time - items[0].host_time
+    delta = _difference(last, first)
+    latest = items[-1].snapshot
+    nodes = []
+    for address in NODES:
+        k = address - 1
+        own = {f.name: delta[f"nodes[{k}].node.{f.name}"] for f in wire.SPEC.records["NodeCounters"].fields}
+        lead_view = {f.name: delta[f"nodes[{k}].{f.name}"] for f in wire.SPEC.records["NodeStats"].fields if f.name != "node"}
+        nodes.append({
+            "address": address,
+            "present": bool(latest.nodes[k].present),
+            "present_fraction": sum(bool(i.snapshot.nodes[k].present) for i in items) / len(items),
+            "lead": lead_view,
+            "node": own,
+        })
+    lead = {name: delta[name] for name in ("cycles", "cycle_overruns", "host_crc_errors", "host_framing_errors",
+                                           "host_overruns", "host_timeouts")}
+    data = {
+        "port": args.port,
+        "duration_s": span,
+        "snapshots": len(items),
+        "cycle_rate_hz": (len(items) - 1) / span if span > 0 else 0.0,
+        "snapshots_lost": (cycles[-1] - cycles[0] + 1) - len(items),  # cycle numbers never seen on the host
+        "snapshots_dropped_by_host": dropped,
+        "lead": lead,
+        "nodes": nodes,
+        "latency": _latency_histogram(items),
+    }
+    _emit(args, data, _stats_text(data))
+    return 0
+
+
+def _stats_text(data: dict) -> str:
+    lead = data["lead"]
+    lines = [
+        f"{data['port']}: {data['cycle_rate_hz']:.1f} cycles/s over {data['duration_s']:.2f} s "
+        f"({data['snapshots']} snapshots, {data['snapshots_lost']} lost on the link, "
+        f"{data['snapshots_dropped_by_host']} dropped by this host)",
+        "lead over the window: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in lead.items()),
+        "",
+        f"{'node':>4} {'present':>8} {'seen':>5} | {'reports':>7} {'timeouts':>8} {'crc':>4} {'framing':>7} {'gaps':>5} "
+        f"| node: {'rx ok':>6} {'crc':>4} {'framing':>7} {'overrun':>7} {'gaps':>5} {'cmd t/o':>7} {'schema':>6}",
+    ]
+    for n in data["nodes"]:
+        le, no = n["lead"], n["node"]
+        lines.append(
+            f"{n['address']:>4} {'yes' if n['present'] else 'MISSING':>8} {n['present_fraction']:>5.0%} | "
+            f"{le['reports_ok']:>7} {le['timeouts']:>8} {le['crc_errors']:>4} {le['framing_errors']:>7} {le['seq_gaps']:>5} "
+            f"|       {no['rx_ok']:>6} {no['crc_errors']:>4} {no['framing_errors']:>7} {no['overruns']:>7} "
+            f"{no['seq_gaps']:>5} {no['command_timeouts']:>7} {no['schema_mismatches']:>6}"
+        )
+    lat = data["latency"]
+    lines += ["", f"snapshot latency over the fastest (p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, "
+                  f"max {lat['max_ms']:.2f} ms):"]
+    most = max((b["count"] for b in lat["bins"]), default=0) or 1
+    for b in lat["bins"]:
+        label = f"{b['from_ms']:g}-{b['to_ms']:g} ms" if b["to_ms"] is not None else f">= {b['from_ms']:g} ms"
+        lines.append(f"  {label:>12} {b['count']:>7} {'#' * round(40 * b['count'] / most)}")
+    return "\n".join(lines)
+
+
+# --- capture / decode -------------------------------------------------------------------------------
+
+
+def run_capture(args: argparse.Namespace) -> int:
+    port = _port(args)
+    try:
+        writer = CaptureWriter(args.file, port)
+    except CaptureError as err:
+        raise CommandError(str(err)) from None
+    link = SerialLink(port, on_raw=writer, reconnect=False)
+    end = math.inf if args.duration is None else time.monotonic() + args.duration
+    start = time.monotonic()
+    try:
+        with writer, link:
+            link.send(wire.Hello(nonce=0))  # so the capture records which firmware answered
+            try:
+                while time.monotonic() < end and link.connected:
+                    time.sleep(min(0.05, max(0.0, end - time.monotonic())))
+            except KeyboardInterrupt:
+                pass  # Ctrl-C is how an open-ended capture ends
+            stats = link.decoder_stats
+            received = link.bytes_received
+            lost = not link.connected
+    except LinkError as err:
+        raise CommandError(str(err)) from None
+    bad = stats.crc_errors + stats.framing_errors + stats.overruns + stats.unknown_types + stats.version_mismatches
+    data = {"file": str(args.file), "duration_s": time.monotonic() - start, "bytes_received": received,
+            "frames_ok": stats.frames_ok, "frames_bad": bad, "device_lost": lost}
+    text = (f"captured {received} bytes from {port} in {data['duration_s']:.1f} s into {args.file}: "
+            f"{stats.frames_ok} frames, {bad} bad")
+    if lost:
+        text += f"\n{port} disappeared: the capture stops there"
+    if received == 0:
+        text += f"\nnothing received: is {port} a running PanoVine lead?"
+    _emit(args, data, text)
+    return 0
+
+
+def run_decode(args: argparse.Namespace) -> int:
+    try:
+        capture = decode_capture(args.file)
+    except CaptureError as err:
+        raise CommandError(str(err)) from None
+    corrupt = sum(not f.ok for f in capture.frames)
+    notes = [f"{len(b)} bytes after the last {d} delimiter (frame still in progress)" for d, b in capture.unfinished.items()]
+    if capture.truncated_bytes:
+        notes.append(f"the capture ends in a cut-short record ({capture.truncated_bytes} bytes ignored)")
+    if args.json:
+        print(json.dumps({"header": capture.header, "frames": [frame_record(f) for f in capture.frames],
+                          "corrupt": corrupt, "notes": notes}))
+        return 0
+    header = capture.header
+    print(f"capture of {header.get('port')} (host packet spec 0x{header.get('host_schema_hash', 0):08X})")
+    print(FRAME_TABLE_HEADER)
+    for frame in capture.frames:
+        print(frame_line(frame))
+    print(f"{len(capture.frames)} frames, {corrupt} corrupt")
+    for note in notes:
+        print(note)
+    return 0
+
+
+# --- set-address -----------------------------------------------------------------------------------
+
+
+def run_set_address(args: argparse.Namespace) -> int:
+    values = {name: getattr(args, name) for name in FIRMWARE_NODE_DEFAULTS}
+    try:
+        config = wire.NodeConfigData(address=args.to, **values)
+        wire.encode(wire.SetNodeConfig(node=args.node, config=config))  # range checks before touching the bus
+    except wire.ProtocolValueError as err:
+        raise CommandError(str(err).replace("SET_NODE_CONFIG.config.", "--")) from None
+    with _bus(args) as bus:
+        nodes = bus.hello.nodes
+        if not nodes[args.node - 1].present:
+            raise CommandError(f"no node answers at address {args.node} (see `panovine bus scan`)")
+        if args.to != args.node and nodes[args.to - 1].present:
+            raise CommandError(f"address {args.to} is taken by another node; move that one first")
+        try:
+            bus.set_node_config(args.node, config, timeout=3.0)
+        except BusError as err:
+            raise CommandError(f"node {args.node} did not take address {args.to}: {err}") from None
+    _emit(args, {"node": args.node, "address": args.to, "config": dict(wire.flatten(wire.SetNodeConfig(node=args.node, config=config)))},
+          f"node {args.node} now answers at address {args.to}")
+    return 0

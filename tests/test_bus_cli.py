@@ -1,0 +1,235 @@
+"""`panovine bus`: bad input gives one clear line and a non-zero exit; output formats; capture/decode.
+These run against a scripted lead on a pty (fast, exact); tests/test_host_e2e.py runs every command
+against the real firmware simulation."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import pytest
+
+from host_bus_support import FakeLead, Pty, wait_until
+from panovine import protocol as wire
+from panovine.cli import main
+from panovine.host.capture import MAGIC, CaptureWriter, decode_capture
+from panovine.host.serial_link import RX, TX
+
+
+def six_nodes(missing: tuple[int, ...] = ()) -> wire.HelloReply:
+    return wire.HelloReply(
+        schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION, firmware=wire.FirmwareVersion(0, 3, 1),
+        enabled_mask=0x3F, bus_baud=2_000_000, node_count=6 - len(missing),
+        nodes=[wire.NodeInfo(present=a not in missing, firmware=wire.FirmwareVersion(0, 3, 1),
+                             reset_cause=wire.ResetCause.watchdog if a == 2 else wire.ResetCause.power_on)
+               for a in range(1, 7)],
+    )
+
+
+@pytest.fixture
+def pty():
+    p = Pty()
+    yield p
+    p.close()
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(["bus", *argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line_error(code: int, err: str, pattern: str) -> None:
+    import re
+
+    assert code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert re.search(pattern, lines[0]), lines[0]
+
+
+# --- bad input ---------------------------------------------------------------------------------------
+
+
+def test_bad_ports_give_one_line(capsys, tmp_path, monkeypatch):
+    monkeypatch.delenv("PANOVINE_PORT", raising=False)
+    one_line_error(*run(capsys, "scan")[::2], "no port: pass --port")
+    one_line_error(*run(capsys, "scan", "--port", str(tmp_path / "ttyACM9"))[::2], "no such port .*ttyACM9")
+    (tmp_path / "notes.txt").write_text("hello")
+    one_line_error(*run(capsys, "stats", "--port", str(tmp_path / "notes.txt"))[::2], "is not a serial port")
+
+
+def test_devices_that_are_not_a_panovine_lead(capsys, pty):
+    with FakeLead(pty, hello=None):
+        one_line_error(*run(capsys, "scan", "--port", str(pty.path), "--timeout", "0.3")[::2],
+                       r"no answer from .* within 0\.3 s")
+    with FakeLead(pty, hello_frame=lambda hello: b"\r\nNMEA $GPGGA,1234\r\n\0"):
+        one_line_error(*run(capsys, "monitor", "--port", str(pty.path), "--timeout", "0.3")[::2],
+                       "not a PanoVine lead")
+    other = wire.HelloReply(schema_hash=0x12345678, protocol_version=wire.PROTOCOL_VERSION)
+    with FakeLead(pty, hello=other):
+        one_line_error(*run(capsys, "jog", "--port", str(pty.path), "--node", "1", "--motor", "0", "--duty", "0.2",
+                            "--ms", "50")[::2],
+                       "0x12345678.*firmware and host were built from different packet specs — reflash or update")
+
+
+def test_a_lead_without_snapshots_is_reported(capsys, pty):
+    with FakeLead(pty, hello=six_nodes()):
+        one_line_error(*run(capsys, "stats", "--port", str(pty.path), "--duration", "0.2")[::2],
+                       "answers HELLO but sends no BUS_SNAPSHOT")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["jog", "--port", "x", "--node", "1", "--motor", "0", "--duty", "1.5", "--ms", "10"], "in \\[-1, 1\\]"),
+    (["jog", "--port", "x", "--node", "7", "--motor", "0", "--duty", "0.5", "--ms", "10"], "invalid choice"),
+    (["jog", "--port", "x", "--node", "1", "--motor", "0", "--duty", "0.5", "--ms", "0"], "1-60000 ms"),
+    (["stats", "--port", "x", "--duration", "-1"], "must be positive"),
+])
+def test_bad_arguments_are_usage_errors(capsys, argv, message):
+    import re
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["bus", *argv])
+    assert exit_.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+# --- commands on a scripted lead --------------------------------------------------------------------
+
+
+def test_scan_json_lists_every_address(capsys, pty):
+    with FakeLead(pty, hello=six_nodes(missing=(4,))):
+        code, out, _ = run(capsys, "scan", "--port", str(pty.path), "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert [n["address"] for n in data["nodes"]] == [1, 2, 3, 4, 5, 6]
+    assert [n["present"] for n in data["nodes"]] == [True, True, True, False, True, True]
+    assert data["nodes"][1] == {"address": 2, "present": True, "enabled": True, "firmware": "0.3.1", "reset_cause": "watchdog"}
+    assert data["nodes"][3]["firmware"] is None and data["nodes"][3]["reset_cause"] is None
+    assert data["lead"]["schema_hash"] == wire.SCHEMA_HASH and data["lead"]["bus_baud"] == 2_000_000
+
+
+def test_scan_text(capsys, pty):
+    with FakeLead(pty, hello=six_nodes(missing=(4,))):
+        code, out, _ = run(capsys, "scan", "--port", str(pty.path))
+    assert code == 0
+    assert f"packet spec 0x{wire.SCHEMA_HASH:08X}" in out and "2 Mbaud" in out
+    assert "5 of 6 nodes answer" in out
+    assert any(line.split()[:2] == ["4", "no"] for line in out.splitlines())
+
+
+def test_jog_refuses_a_missing_node(capsys, pty):
+    with FakeLead(pty, hello=six_nodes(), snapshot_rate=200) as lead:
+        one_line_error(*run(capsys, "jog", "--port", str(pty.path), "--node", "3", "--motor", "1", "--duty", "-0.4",
+                            "--ms", "20")[::2], "node 3 does not answer")
+        commands = lead.messages(wire.JointCommands)
+    # nothing but the stop on exit was sent: every motor brakes
+    assert all(m.mode == wire.MotorMode.brake for c in commands for n in c.nodes for m in n.motor)
+
+
+def test_set_address_checks_both_addresses_and_writes_the_defaults(capsys, pty):
+    with FakeLead(pty, hello=six_nodes(missing=(5,))) as lead:
+        one_line_error(*run(capsys, "set-address", "--port", str(pty.path), "--node", "5", "--to", "2")[::2],
+                       "no node answers at address 5")
+        one_line_error(*run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "2")[::2],
+                       "address 2 is taken")
+        code, out, _ = run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "5",
+                           "--command-timeout-ms", "300")
+        assert code == 0 and "node 3 now answers at address 5" in out
+        request = lead.messages(wire.SetNodeConfig)[-1]
+        assert request.node == 3 and request.config.address == 5
+        assert request.config.command_timeout_ms == 300 and request.config.position_deadband_ticks == 20
+        lead.ack_result = wire.AckResult.timeout
+        one_line_error(*run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "5")[::2],
+                       "did not take address 5: .*refused SET_NODE_CONFIG: timeout")
+    one_line_error(*run(capsys, "set-address", "--port", "x", "--node", "3", "--to", "5",
+                        "--command-timeout-ms", "5")[::2], "command_timeout_ms = 5 is outside")
+
+
+def test_stats_and_monitor_json(capsys, pty):
+    with FakeLead(pty, hello=six_nodes(), snapshot_rate=300):
+        code, out, _ = run(capsys, "stats", "--port", str(pty.path), "--duration", "0.4", "--json")
+        assert code == 0
+        stats = json.loads(out)
+        assert 150 < stats["cycle_rate_hz"] < 450 and stats["snapshots_lost"] == 0
+        assert sum(b["count"] for b in stats["latency"]["bins"]) == stats["snapshots"]
+        assert [n["address"] for n in stats["nodes"]] == [1, 2, 3, 4, 5, 6]
+        code, out, _ = run(capsys, "monitor", "--port", str(pty.path), "--duration", "0.35", "--refresh", "10", "--json")
+        assert code == 0
+        states = [json.loads(line) for line in out.splitlines()]
+        assert len(states) >= 3
+        assert states[-1]["cycle"] > states[0]["cycle"] and len(states[-1]["nodes"]) == 6
+        code, out, _ = run(capsys, "monitor", "--port", str(pty.path), "--duration", "0.2")
+        assert code == 0 and "cycles/s" in out and "missing" in out
+
+
+# --- capture and decode ------------------------------------------------------------------------------
+
+
+def test_capture_then_decode_reproduces_the_frames(capsys, pty, tmp_path):
+    path = tmp_path / "link.pvcap"
+    with FakeLead(pty, hello=six_nodes(), snapshot_rate=400) as lead:
+        code, out, _ = run(capsys, "capture", "--port", str(pty.path), str(path), "--duration", "0.3", "--json")
+        sent = list(lead.sent)
+    assert code == 0 and json.loads(out)["frames_ok"] > 50
+    capture = decode_capture(path)
+    rx = [f for f in capture.frames if f.direction == RX]
+    tx = [f for f in capture.frames if f.direction == TX]
+    assert [f.packet.type_id for f in tx] == [wire.Hello.TYPE_ID]
+    decoded = [f.raw + b"\0" for f in rx if f.ok]
+    start = sent.index(decoded[0])
+    assert decoded == sent[start:start + len(decoded)]  # every frame, in order, byte for byte
+    assert all(f.ok for f in rx[1:])  # only the first can be cut by the capture's start
+    assert any(f.packet.type_id == wire.HelloReply.TYPE_ID for f in rx if f.ok)
+    code, out, _ = run(capsys, "decode", str(path), "--json")
+    frames = json.loads(out)["frames"]
+    assert len(frames) == len(capture.frames)
+    assert [f.get("type") for f in frames if f["ok"]] == [f.packet.message.NAME for f in capture.frames if f.ok]
+    assert [f["type"] for f in frames if f["direction"] == "tx"] == ["HELLO"]
+
+
+def test_decode_shows_corrupt_frames_as_such(capsys, tmp_path):
+    path = tmp_path / "bad.pvcap"
+    good = [wire.encode(wire.BusSnapshot(cycle=c), sequence=c) for c in range(4)]
+    body = wire.cobs_decode(good[2][:-1])
+    flipped = wire.cobs_encode(body[:-2] + bytes([body[-2] ^ 0x5A, body[-1]])) + b"\0"  # the CRC is wrong
+    with CaptureWriter(path, "/dev/ttyACM0") as writer:
+        t0 = writer.start
+        writer(t0 + 1.0, TX, wire.encode(wire.GetStats()))
+        writer(t0 + 1.1, RX, good[0] + good[1][:7])  # a frame split across two reads
+        writer(t0 + 1.2, RX, good[1][7:] + bytes(flipped) + good[3] + b"\x05\x01")
+    with open(path, "ab") as f:
+        f.write(struct.pack("<BdI", 0, 2.0, 100) + b"cut short")
+    code, out, _ = run(capsys, "decode", str(path))
+    assert code == 0
+    lines = out.splitlines()
+    rows = lines[2:7]  # after the title and the column header
+    assert "GET_STATS" in rows[0] and "cycle 0," in rows[1] and "cycle 1," in rows[2]
+    assert "CORRUPT: bad CRC" in rows[3] and "cycle 3," in rows[4]
+    assert "5 frames, 1 corrupt" in out
+    assert "2 bytes after the last rx delimiter" in out and "cut-short record (22 bytes ignored)" in out
+    capture = decode_capture(path)
+    assert [f.t for f in capture.frames] == pytest.approx([1.0, 1.1, 1.2, 1.2, 1.2])  # a frame's time is its delimiter's
+
+
+def test_decode_refuses_what_is_not_a_capture(capsys, tmp_path):
+    one_line_error(*run(capsys, "decode", str(tmp_path / "none.pvcap"))[::2], "cannot read capture")
+    (tmp_path / "x.bin").write_bytes(b"\x00\x01\x02")
+    one_line_error(*run(capsys, "decode", str(tmp_path / "x.bin"))[::2], "is not a PanoVine capture")
+    (tmp_path / "y.bin").write_bytes(MAGIC + b"{}\n" + struct.pack("<BdI", 7, 0.0, 0))
+    one_line_error(*run(capsys, "decode", str(tmp_path / "y.bin"))[::2], "unknown direction 7")
+
+
+def test_capture_stops_when_the_device_goes(capsys, tmp_path):
+    link = tmp_path / "lead"
+    pty = Pty(link=link)
+    with FakeLead(pty, hello=six_nodes(), snapshot_rate=200) as lead:
+        import threading
+
+        def unplug() -> None:
+            wait_until(lambda: len(lead.sent) > 20, 3, "a few snapshots")
+            pty.close()
+
+        threading.Thread(target=unplug).start()
+        code, out, _ = run(capsys, "capture", "--port", str(link), str(tmp_path / "c.pvcap"), "--duration", "5")
+    assert code == 0 and "disappeared" in out
