@@ -15,7 +15,8 @@
 - Keep-alive: once the host has commanded motors, a service thread repeats the last command whenever
   nothing was sent for `keepalive_period`, so the lead's host watchdog trips only when this process
   dies or hangs its service thread, not while the user is idle. PWM pulses are repeated with the time
-  they have left (then as brake), so a repeat never lengthens a pulse.
+  they have left (then as brake), so a repeat never lengthens a pulse. ESTOP and CLEAR_ESTOP forget the
+  last command, so clearing an e-stop never resumes what was moving before it.
 - After a reconnect (USB unplug, simulator restart) the service thread redoes the handshake and forgets
   the last command: a rebooted lead has stopped the motors, and it stays so until the caller commands.
 - Leaving the `with` block, normally or by an exception, brakes every motor and closes the port.
@@ -306,7 +307,7 @@ class BusClient:
             if connected and self.link.connections > 1:
                 self._reconnected = True
                 self._lead_clock = _LeadClock()
-                self._last_command = None
+                self._last_command = None  # a rebooted lead has stopped the motors: stay stopped
             self._cond.notify_all()
 
     def _wait_locked(self, found: Callable[[], Any], deadline: float) -> Any:
@@ -416,10 +417,18 @@ class BusClient:
         return setpoint
 
     def estop(self, timeout: float = 0.5) -> Any:
+        """Latch the lead's e-stop. The last command is forgotten, so clearing never resumes it."""
+        self._forget_command()
         return self._request(wire.Estop(), timeout)
 
     def clear_estop(self, timeout: float = 0.5) -> Any:
+        """Release the e-stop; nothing moves until the next command (the lead cleared its own too)."""
+        self._forget_command()
         return self._request(wire.ClearEstop(), timeout)
+
+    def _forget_command(self) -> None:
+        with self._cond:
+            self._last_command = None
 
     def set_config(self, config: Any, timeout: float = 0.5) -> Any:
         """SET_CONFIG (a protocol SetConfig), acknowledged by the lead."""

@@ -231,6 +231,17 @@ def test_keepalive_repeats_the_last_command_and_never_lengthens_a_pulse(pty):
         assert sent[-1][1].nodes[1].motor[1].mode == wire.MotorMode.brake
 
 
+def test_clearing_an_estop_never_resumes_the_last_command(pty):
+    with FakeLead(pty) as lead, client(pty, keepalive_period=0.05) as bus:
+        bus.send_motor_commands([MotorCommand(3, 0, MotorMode.POSITION, target_ticks=9000, max_duty=0.5)])
+        wait_until(lambda: len(lead.messages(wire.JointCommands)) >= 3, 2, "keep-alives")
+        bus.estop()
+        bus.clear_estop()
+        count = len(lead.messages(wire.JointCommands))
+        time.sleep(0.3)
+        assert len(lead.messages(wire.JointCommands)) == count
+
+
 def test_leaving_the_block_by_an_exception_brakes_every_motor(pty):
     with FakeLead(pty) as lead:
         with pytest.raises(RuntimeError, match="control loop crashed"):
