@@ -6,7 +6,8 @@ embeddings are cached, so a step costs one encoder pass per camera (19), not T_o
 step the history is padded with that observation, as training pads episode starts. The prediction is
 made relative to the latest proprioception and turned back into absolute targets; it comes back as a
 timestamped `ActionChunk` (action k at obs.t + k / policy_hz) from which actions whose time has passed
-(`now`, e.g. after a slow inference) are dropped. Latency per step is kept in `latencies_ms`.
+(`now`, e.g. after a slow inference) are dropped. The latency of every predicting step is kept in
+`latencies_ms`.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ class ActionChunk:
 
 @dataclass
 class _HistoryEntry:
+    t: float
     frames: torch.Tensor | None  # (C, 3, H, W) uint8, kept only without the embedding cache
     features: torch.Tensor | None  # (C, D_enc), kept with the cache
     proprio: torch.Tensor  # (7,)
@@ -84,13 +86,16 @@ class PolicyRunner:
         return self.policy.encode_frames(frames)
 
     @torch.no_grad()
-    def step(self, obs: Observation, now: float | None = None) -> ActionChunk:
-        """Add `obs` to the history and predict the next chunk; with `now`, stale actions are dropped."""
+    def step(self, obs: Observation, now: float | None = None, predict: bool = True) -> ActionChunk | None:
+        """Add `obs` to the history and (unless `predict` is False: a tick that keeps executing an
+        earlier chunk) predict the next chunk; with `now`, actions already due are dropped. Call on
+        every policy tick, predicting or not, so the history is spaced as in training."""
         started = time.perf_counter()
         if obs.frames.shape[0] <= max(self.cameras):
             raise PolicyError(f"observation has {obs.frames.shape[0]} cameras; the policy reads camera {max(self.cameras)}")
         frames = torch.from_numpy(np.ascontiguousarray(obs.frames[self.cameras])).permute(0, 3, 1, 2).to(self.device)
         entry = _HistoryEntry(
+            t=float(obs.t),
             frames=None if self.cache_embeddings else frames,
             features=self._encode(frames) if self.cache_embeddings else None,
             proprio=torch.from_numpy(obs.proprio.vector()).to(self.device),
@@ -100,6 +105,8 @@ class PolicyRunner:
             self._history.extend([entry] * self.policy.obs_history)
         else:
             self._history.append(entry)
+        if not predict:
+            return None
         if self.cache_embeddings:
             features = torch.stack([e.features for e in self._history])
         else:
@@ -110,7 +117,6 @@ class PolicyRunner:
             torch.stack([e.revealed for e in self._history])[None],
             self._generator,
         )[0].cpu().numpy()
-        times = obs.t + self.period * np.arange(len(actions))
-        chunk = ActionChunk(times, actions)
+        chunk = ActionChunk(entry.t + self.period * np.arange(len(actions)), actions)
         self.latencies_ms.append(1e3 * (time.perf_counter() - started))
         return chunk if now is None else chunk.pending(now)

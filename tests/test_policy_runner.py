@@ -65,7 +65,7 @@ def test_runner_sees_what_training_saw(setup):
     np.testing.assert_allclose(first.actions, predict_window(policy, data, 0, seed=11), rtol=0, atol=1e-5)
     runner.reset()
     for row in (0, 3):
-        runner.step(observation(store, row))
+        assert runner.step(observation(store, row), predict=False) is None  # history only
     runner._generator.manual_seed(5)
     chunk = runner.step(observation(store, 6))
     np.testing.assert_allclose(chunk.actions, predict_window(policy, data, 6, seed=5), rtol=0, atol=1e-5)

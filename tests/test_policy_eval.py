@@ -1,0 +1,122 @@
+"""Evaluation: the rollout loop's timing, open-loop replay, and `panovine eval` end to end in the
+simulator (on the course scene with a short time limit, so each rollout takes seconds)."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from panovine.cli import CommandError, main
+from panovine.policy.eval_cli import parse_seeds
+from panovine.policy.evaluation import ReplayController, rollout
+from panovine.policy.synthetic import write_synthetic_store
+from panovine.policy.training import train
+from panovine.policy.config import load_config
+from panovine.sim.robot import SimRobot
+from panovine.sim.scenes import scene_path
+
+TINY = [
+    "model.emb_dim=32",
+    "model.depth=1",
+    "model.heads=2",
+    "model.encoder.image_size=16",
+    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
+    "train.batch_size=8",
+    "data.num_workers=0",
+    "data.val_fraction=0",
+    "train.epochs=1",
+]
+
+
+@pytest.fixture(scope="module")
+def short_course(tmp_path_factory):
+    """The course scene with a 3 s time limit."""
+    spec = yaml.safe_load(scene_path("course").read_text())
+    spec["time_limit"] = 3
+    path = tmp_path_factory.mktemp("scene") / "short_course.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return write_synthetic_store(tmp_path_factory.mktemp("eval") / "demo.zarr", episodes=2, frames=24, image_size=(16, 16))
+
+
+class SpyRobot(SimRobot):
+    """The simulated robot, remembering when it was commanded what and how often it rendered."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.commands: list[tuple[float, np.ndarray]] = []
+        self.observations = 0
+
+    def command(self, action):
+        self.commands.append((self.now(), action.vector()))
+        super().command(action)
+
+    def observe(self):
+        self.observations += 1
+        return super().observe()
+
+
+def test_parse_seeds():
+    assert parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
+    assert parse_seeds("3,5,8") == [3, 5, 8]
+    assert parse_seeds("0-2,7") == [0, 1, 2, 7]
+    for bad in ("a", "5-3", "1,1"):
+        with pytest.raises(CommandError):
+            parse_seeds(bad)
+
+
+def test_replay_commands_the_recorded_actions_at_their_rate_without_looking(short_course):
+    actions = np.zeros((30, 7), np.float32)
+    actions[:, 0] = 1.2 + 0.01 * np.arange(30)
+    actions[10:, 3] = 0.3
+    controller = ReplayController(actions, control_hz=15.0, period=0.2)
+    with SpyRobot(task=short_course, seed=1000, image_size=(16, 16), render=False, demonstration=False) as robot:
+        result = rollout(robot, controller, control_hz=15.0)
+    assert not result.success and result.failure in ("timeout", "stuck", "collision")
+    times = np.array([t for t, _ in robot.commands])
+    np.testing.assert_allclose(times, np.arange(len(times)) / 15.0, atol=1e-9)  # one command per 1/15 s
+    commanded = np.stack([a for _, a in robot.commands])
+    n = min(len(commanded), len(actions))
+    np.testing.assert_allclose(commanded[:n], actions[:n], atol=1e-6)  # exactly the recording
+    if len(commanded) > len(actions):
+        np.testing.assert_allclose(commanded[len(actions):] - actions[-1], 0.0, atol=1e-6)  # then it holds
+    assert robot.observations == 0  # open loop: never looks
+    assert result.ticks == pytest.approx(result.duration_s / 0.2, abs=1.01)
+
+
+def test_eval_cli_runs_a_checkpoint_with_video_and_report(store, short_course, tmp_path, capsys):
+    config = load_config("sim-small", [*TINY, f"data.store={store}"])
+    checkpoint = train(config, tmp_path / "tiny", progress=False).checkpoint
+    out, videos = tmp_path / "report.json", tmp_path / "videos"
+    args = ["eval", str(checkpoint), "--task", short_course, "--seeds", "1000-1001", "--video", str(videos), "--out", str(out), "--no-progress", "--execute-steps", "2"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "tiny on" in printed and "0/2 succeeded" in printed
+    report = json.loads(out.read_text())
+    assert report["rollouts"] == 2 and report["successes"] == 0 and report["success_rate"] == 0.0
+    assert sum(report["failures"].values()) == 2
+    for r, seed in zip(report["per_rollout"], (1000, 1001)):
+        assert r["seed"] == seed and r["latency_ms_mean"] > 0 and r["ticks"] >= 5
+        capture = cv2.VideoCapture(r["video"])
+        assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == r["ticks"] + 1  # every tick plus the verdict
+        ok, frame = capture.read()
+        assert ok and frame.shape[1] >= 7 * 128
+
+
+def test_eval_cli_replay_baseline_and_errors(store, short_course, capsys):
+    assert main(["eval", "--replay", str(store), "--task", short_course, "--seeds", "1000", "--no-progress"]) == 1
+    assert "no successful" in capsys.readouterr().err
+    assert main(["eval", "--replay", str(store), "--replay-episode", "1", "--task", short_course, "--seeds", "1000", "--no-progress"]) == 0
+    assert "replay on" in capsys.readouterr().out
+    assert main(["eval", "--task", "course"]) == 1
+    assert "either a CHECKPOINT or --replay" in capsys.readouterr().err
+    assert main(["eval", "--replay", str(store), "--replay-episode", "0", "--task", "nowhere", "--seeds", "1", "--no-progress"]) == 1
+    assert "no scene named 'nowhere'" in capsys.readouterr().err
