@@ -1,0 +1,82 @@
+"""`panovine firmware-sim`: the native firmware (lead + locals) on a simulated bus, behind a pty."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from panovine.cli import CommandError
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.description = (
+        "Run the lead and local firmware on a simulated RS-485 bus. The lead's USB serial is a pseudo-terminal "
+        "(symlinked at --link) that the host library opens like the real robot's port."
+    )
+    parser.add_argument("--nodes", type=int, default=6, help="local units on the bus, 1-6 (default: %(default)s)")
+    parser.add_argument("--link", type=Path, required=True, help="path of the symlink to the pty, e.g. /tmp/panovine-lead")
+    parser.add_argument("--fast", action="store_true", help="run as fast as possible instead of in real time")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds of simulated time (default: run until Ctrl-C)")
+    parser.add_argument("--seed", type=int, default=1, help="random seed of noise and fault injection (default: %(default)s)")
+    parser.add_argument("--error-rate", type=float, default=0.0, metavar="P",
+                        help="probability of a corrupted byte on each RS-485 pair (default: %(default)s)")
+    parser.add_argument("--drop-rate", type=float, default=0.0, metavar="P",
+                        help="probability of a lost byte on each RS-485 pair (default: %(default)s)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .native import NativeBuildError, SimBus
+    from .pty_link import PtyLink, run
+
+    if not 1 <= args.nodes <= 6:
+        raise CommandError(f"--nodes {args.nodes}: the bus has 1 to 6 locals")
+    for name in ("error_rate", "drop_rate"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            raise CommandError(f"--{name.replace('_', '-')} must be a probability between 0 and 1")
+    if args.duration is not None and args.duration <= 0:
+        raise CommandError("--duration must be positive")
+    if not args.link.parent.is_dir():
+        raise CommandError(f"--link {args.link}: directory {args.link.parent} does not exist")
+    try:
+        sim = SimBus(nodes=args.nodes, seed=args.seed)
+    except NativeBuildError as err:
+        raise CommandError(str(err).splitlines()[0] + " (run with cmake and a C++17 compiler installed)") from None
+    for pair in ("forward", "return"):
+        sim.set_byte_error_rate(pair, args.error_rate)
+        sim.set_drop_rate(pair, args.drop_rate)
+    try:
+        link = PtyLink(sim, args.link)
+    except FileExistsError as err:
+        sim.close()
+        raise CommandError(f"--link {err}; remove it or choose another path") from None
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    mode = "as fast as possible" if args.fast else "in real time"
+    if not args.quiet:
+        print(f"firmware-sim: {args.nodes} nodes, schema 0x{sim.schema_hash:08X}, {link.device} linked at "
+              f"{args.link}, running {mode}; Ctrl-C to stop", flush=True)
+    progress = None
+    if args.duration is not None and not args.quiet:
+        from tqdm import tqdm
+
+        progress = tqdm(total=args.duration, unit="sim s", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s")
+    on_step = None if progress is None else (lambda done: progress.update(done - progress.n))
+    try:
+        run(link, realtime=not args.fast, stop=stop, duration_s=args.duration, on_step=on_step)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if progress is not None:
+            progress.close()
+        stats = sim.bus_stats()
+        link.close()
+        sim.close()
+    if not args.quiet:
+        print(f"firmware-sim: stopped after {stats.cycles} bus cycles, {stats.collisions} collisions", file=sys.stderr)
+    return 0

@@ -1,0 +1,136 @@
+"""The simulated lead's USB serial as a pseudo-terminal, and the loop that runs the simulation behind it."""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import threading
+import time
+import tty
+from pathlib import Path
+from typing import Callable
+
+from .native import SimBus
+
+# Lead -> host bytes kept while the terminal is full (no client reading); older ones are dropped, like the
+# lead drops frames when its USB buffer is full.
+MAX_PENDING_TO_HOST = 1 << 20
+
+
+class PtyLink:
+    """A pty whose other end is `sim`'s host link; optionally symlinked at `link` (removed on close).
+
+    Bytes move only in pump(): call it between sim.advance() steps."""
+
+    def __init__(self, sim: SimBus, link: str | os.PathLike | None = None):
+        self.sim = sim
+        self._master, self._slave = os.openpty()
+        # Raw: no echo, no CR/LF translation, and 0x00 / XON / XOFF pass untouched (frames are binary).
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)
+        self.device = os.ttyname(self._slave)
+        self.link = Path(link) if link is not None else None
+        self._pending = bytearray()
+        self.bytes_to_host = 0
+        self.bytes_from_host = 0
+        self.bytes_dropped = 0
+        if self.link is not None:
+            self._make_link()
+
+    def _make_link(self) -> None:
+        assert self.link is not None
+        if self.link.is_symlink():
+            self.link.unlink()  # a stale link from an earlier run
+        elif self.link.exists():
+            self.close()
+            raise FileExistsError(f"{self.link} exists and is not a symlink")
+        self.link.symlink_to(self.device)
+
+    def fileno(self) -> int:
+        return self._master
+
+    def pump(self) -> None:
+        while True:
+            try:
+                data = os.read(self._master, 65536)
+            except BlockingIOError:
+                break
+            except OSError as err:  # EIO: no client has the terminal open
+                if err.errno == errno.EIO:
+                    break
+                raise
+            if not data:
+                break
+            self.bytes_from_host += len(data)
+            while data:
+                n = self.sim.host_write(data)
+                data = data[n:]
+                if n == 0:
+                    self.sim.advance(1e-4)  # the lead's receive buffer is full: let it read
+        self._pending += self.sim.host_read()
+        while self._pending:
+            try:
+                n = os.write(self._master, self._pending)
+            except (BlockingIOError, OSError):
+                break
+            self.bytes_to_host += n
+            del self._pending[:n]
+        if len(self._pending) > MAX_PENDING_TO_HOST:
+            drop = len(self._pending) - MAX_PENDING_TO_HOST
+            del self._pending[:drop]
+            self.bytes_dropped += drop
+
+    def close(self) -> None:
+        if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.device:
+            self.link.unlink()
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._master = self._slave = -1
+
+    def __enter__(self) -> "PtyLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def run(
+    link: PtyLink,
+    *,
+    realtime: bool = True,
+    stop: threading.Event | None = None,
+    duration_s: float | None = None,
+    step_s: float = 1e-3,
+    on_step: Callable[[float], None] | None = None,
+) -> None:
+    """Advance `link.sim` until `stop` is set or `duration_s` of virtual time has passed.
+
+    realtime: virtual time follows the wall clock (host input is handled within a millisecond);
+    otherwise as fast as the CPU allows, in `step_s` steps with the pty pumped between them.
+    `on_step(virtual_seconds_done)` is called after every step (progress display)."""
+    sim = link.sim
+    stop = stop or threading.Event()
+    start_virtual = sim.now
+    start_wall = time.monotonic()
+    while not stop.is_set():
+        done = sim.now - start_virtual
+        if duration_s is not None and done >= duration_s:
+            break
+        link.pump()
+        step = step_s if duration_s is None else min(step_s, duration_s - done)
+        if realtime:
+            lag = (time.monotonic() - start_wall) - done
+            if lag < step:
+                select.select([link], [], [], step - max(lag, 0.0))  # wake early when the host writes
+                continue
+            step = min(lag, 10 * step_s)  # catch up in bounded chunks so the pty is pumped often
+            if duration_s is not None:
+                step = min(step, duration_s - done)
+        sim.advance(step)
+        link.pump()
+        if on_step is not None:
+            on_step(sim.now - start_virtual)

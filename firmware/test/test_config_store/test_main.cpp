@@ -1,0 +1,55 @@
+// ConfigStore: round trip, and everything that is not a valid record reads as "nothing stored".
+#include "config_store.h"
+#include "fakes.h"
+#include "unit_check.h"
+
+using panovine::node::ConfigStore;
+using panovine::node::default_node_config;
+using panovine::proto::NodeConfigData;
+
+TEST(erased_storage_has_no_config) {
+  fakes::Storage storage;
+  ConfigStore store(storage);
+  NodeConfigData c;
+  CHECK(!store.load(c));
+}
+
+TEST(saved_config_loads_back) {
+  fakes::Storage storage;
+  ConfigStore store(storage, 16);
+  NodeConfigData c = default_node_config(4);
+  c.position_gain = 0.125f;
+  c.stall_timeout_ms = 777;
+  CHECK(store.save(c));
+  NodeConfigData back;
+  CHECK(store.load(back));
+  CHECK_EQ(back.address, 4);
+  CHECK_EQ(back.stall_timeout_ms, 777);
+  CHECK_EQ(back.position_gain, 0.125f);
+  CHECK_EQ(back.command_timeout_ms, c.command_timeout_ms);
+}
+
+TEST(corrupted_record_is_rejected) {
+  fakes::Storage storage;
+  ConfigStore store(storage);
+  CHECK(store.save(default_node_config(2)));
+  storage.bytes[6] ^= 0x10;
+  NodeConfigData c;
+  CHECK(!store.load(c));
+}
+
+TEST(out_of_range_values_are_rejected_even_with_a_good_crc) {
+  fakes::Storage storage;
+  ConfigStore store(storage);
+  NodeConfigData bad = default_node_config(2);
+  bad.address = 9;  // not a local address
+  CHECK(store.save(bad));
+  NodeConfigData c;
+  CHECK(!store.load(c));
+}
+
+TEST(defaults_are_valid) {
+  for (uint8_t a = 1; a <= 6; ++a) CHECK(panovine::proto::valid(default_node_config(a)));
+}
+
+int main() { return unit::run_all(); }
