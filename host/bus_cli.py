@@ -515,7 +515,9 @@ def run_capture(args: argparse.Namespace) -> int:
         writer = CaptureWriter(args.file, port)
     except CaptureError as err:
         raise CommandError(str(err)) from None
-    link = SerialLink(port, on_raw=writer, reconnect=False)
+    frames_by_type: collections.Counter[str] = collections.Counter()  # decoded live, to compare with `decode`
+    link = SerialLink(port, on_raw=writer, on_packet=lambda received: frames_by_type.update([received.message.NAME]),
+                      reconnect=False)
     end = math.inf if args.duration is None else time.monotonic() + args.duration
     start = time.monotonic()
     try:
@@ -533,7 +535,7 @@ def run_capture(args: argparse.Namespace) -> int:
         raise CommandError(str(err)) from None
     bad = stats.crc_errors + stats.framing_errors + stats.overruns + stats.unknown_types + stats.version_mismatches
     data = {"file": str(args.file), "duration_s": time.monotonic() - start, "bytes_received": received,
-            "frames_ok": stats.frames_ok, "frames_bad": bad, "device_lost": lost}
+            "frames_ok": stats.frames_ok, "frames_bad": bad, "frames_by_type": dict(frames_by_type), "device_lost": lost}
     text = (f"captured {received} bytes from {port} in {data['duration_s']:.1f} s into {args.file}: "
             f"{stats.frames_ok} frames, {bad} bad")
     if lost:
