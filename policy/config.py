@@ -83,7 +83,7 @@ class DataConfig:
 class TrainConfig:
     epochs: int = 500
     max_steps: int | None = None  # stop after this many optimiser steps; the LR schedule still spans all epochs
-    batch_size: int = 32
+    batch_size: int = 32  # per process (under torchrun the global batch is this times the process count)
     lr: float = 3e-4
     backbone_lr: float = 3e-5
     weight_decay: float = 1e-6

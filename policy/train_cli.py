@@ -27,6 +27,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="random seed (same as --set train.seed=N)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint (its config, plus --set)")
     parser.add_argument("--device", help="torch device, e.g. cpu or cuda:1 (default: the local GPU if any, else cpu)")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice; 1 avoids thrashing on a busy or shared CPU)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--print-config", action="store_true", help="print the resolved config as YAML and exit")
     parser.set_defaults(func=run)
@@ -61,6 +62,12 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(yaml.safe_dump(config.to_dict(), sort_keys=False), end="")
         return 0
+    if args.threads is not None:
+        if args.threads < 1:
+            raise CommandError(f"--threads must be at least 1, got {args.threads}")
+        import torch
+
+        torch.set_num_threads(args.threads)
     from .training import train
 
     try:

@@ -302,3 +302,14 @@ def test_encoder_weights_load_from_a_local_file(tmp_path):
     for (name, a), b in zip(source.backbone.state_dict().items(), loaded.backbone.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
     assert math.isfinite(loaded.encode_frames(random_batch()["frames"]).sum().item())
+
+
+def test_gradient_checkpointing_gives_the_same_gradients():
+    grads = []
+    for flag in ("false", "true"):
+        policy = fitted_policy(tiny_config(f"model.grad_checkpointing={flag}", "model.attn_dropout=0")).train()
+        policy(random_batch(), generator=torch.Generator().manual_seed(4)).backward()
+        grads.append({n: p.grad.clone() for n, p in policy.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys()
+    for name in grads[0]:
+        torch.testing.assert_close(grads[0][name], grads[1][name], rtol=1e-4, atol=1e-6, msg=name)
