@@ -2,7 +2,7 @@
 sim-small preset and the paper preset (random weights: CLIP ViT-B/16 at 224, DiT 768 x 7), each with and
 without the per-frame embedding cache; the baseline is the uncached runner in the same run.
 
-    .venv/bin/python bench/policy_latency.py [--steps 5] [--skip-paper]
+    .venv/bin/python bench/policy_latency.py [--steps 5] [--skip-paper] [--threads 1]
 
 Prints one JSON line at the end.
 """
@@ -77,7 +77,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5, help="timed steps per configuration (after one warm-up)")
     parser.add_argument("--paper-steps", type=int, default=2, help="timed steps for the paper preset (seconds each on CPU)")
     parser.add_argument("--skip-paper", action="store_true", help="time only sim-small")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     args = parser.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     figures: dict[str, float | int | str] = {"threads": torch.get_num_threads(), "device": "cpu"}
     for preset, steps in (("sim-small", args.steps), ("paper", args.paper_steps)):
         if preset == "paper" and args.skip_paper:
