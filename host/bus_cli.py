@@ -371,9 +371,8 @@ def run_monitor(args: argparse.Namespace) -> int:
 
 def run_jog(args: argparse.Namespace) -> int:
     with _bus(args) as bus:
-        before = _first_snapshot(bus, 1.0)
-        bus.drain_snapshots()
-        before = bus.latest or before
+        _first_snapshot(bus, 1.0)
+        before = bus.latest
         node = before.snapshot.nodes[args.node - 1]
         if not node.present:
             raise CommandError(f"node {args.node} does not answer on the bus (see `panovine bus scan`)")

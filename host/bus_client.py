@@ -191,6 +191,8 @@ class BusClient:
         self._lead_clock = _LeadClock()
         self._reconnected = False
         self._fault: BusError | None = None  # set when a re-handshake after reconnect fails
+        # One command at a time: a keep-alive must never repeat an older command after a newer one.
+        self._command_lock = threading.Lock()
         self._last_command: tuple[float, Any] | None = None  # (host time first sent, protocol JointCommands)
         self._last_command_sent = 0.0  # host time of the latest JOINT_COMMANDS, keep-alives included
         self._closing = threading.Event()
@@ -307,8 +309,9 @@ class BusClient:
             if connected and self.link.connections > 1:
                 self._reconnected = True
                 self._lead_clock = _LeadClock()
-                self._last_command = None  # a rebooted lead has stopped the motors: stay stopped
             self._cond.notify_all()
+        if connected and self.link.connections > 1:
+            self._forget_command()  # a rebooted lead has stopped the motors: they stay stopped
 
     def _wait_locked(self, found: Callable[[], Any], deadline: float) -> Any:
         """Wait (holding self._cond) until found() returns something, or the deadline passes."""
@@ -397,8 +400,8 @@ class BusClient:
     def send_motor_commands(self, motors: Iterable[MotorCommand]) -> None:
         """One JOINT_COMMANDS with these per-motor commands; every motor not named brakes."""
         command = wire_joint_commands(motors)
-        self._send_command(command)
-        with self._cond:
+        with self._command_lock:
+            self._send_command(command)
             self._last_command = (self._last_command_sent, command)
 
     def send_joint_commands(self, commands: JointCommands) -> None:
@@ -427,7 +430,7 @@ class BusClient:
         return self._request(wire.ClearEstop(), timeout)
 
     def _forget_command(self) -> None:
-        with self._cond:
+        with self._command_lock:
             self._last_command = None
 
     def set_config(self, config: Any, timeout: float = 0.5) -> Any:
@@ -481,17 +484,22 @@ class BusClient:
         while not self._closing.wait(self.keepalive_period / 2):
             with self._cond:
                 reconnected, self._reconnected = self._reconnected, False
-                last = self._last_command
             try:
                 if reconnected:
                     self.handshake()
                     self._fault = None
-                elif last is not None and time.monotonic() - self._last_command_sent >= self.keepalive_period:
-                    sent_at, command = last
-                    self._send_command(_remaining_pulses(command, (time.monotonic() - sent_at) * 1000))
+                else:
+                    self._keep_alive()
             except SchemaMismatch as err:
                 self._fault = err  # every later call says why
             except (LinkError, BusError):
                 if reconnected:
                     with self._cond:
                         self._reconnected = True  # not answering yet (still booting): try again
+
+    def _keep_alive(self) -> None:
+        with self._command_lock:
+            if self._last_command is None or time.monotonic() - self._last_command_sent < self.keepalive_period:
+                return
+            sent_at, command = self._last_command
+            self._send_command(_remaining_pulses(command, (time.monotonic() - sent_at) * 1000))

@@ -47,19 +47,21 @@ class Pty:
         if self.master < 0:  # unplugged: the bytes go nowhere
             return
         view = memoryview(data)
-        while view:
-            view = view[os.write(self.master, view):]
+        try:
+            while view:
+                view = view[os.write(self.master, view):]
+        except OSError:
+            if self.master >= 0:
+                raise  # only a close from another thread may interrupt a write
 
     def read_available(self, timeout: float = 0.05) -> bytes:
         if self.master < 0:  # closed by the test: the device is unplugged
             time.sleep(timeout)
             return b""
-        readable, _, _ = select.select([self.master], [], [], timeout)
-        if not readable:
-            return b""
         try:
-            return os.read(self.master, 65536)
-        except OSError:  # EIO: the slave side is not open (yet)
+            readable, _, _ = select.select([self.master], [], [], timeout)
+            return os.read(self.master, 65536) if readable else b""
+        except (OSError, ValueError):  # EIO: the slave side is not open (yet); EBADF/-1: closed meanwhile
             time.sleep(timeout)
             return b""
 
