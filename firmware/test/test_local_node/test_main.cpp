@@ -181,11 +181,19 @@ TEST(node_config_moves_the_address_and_persists) {
   msg.config.stall_timeout_ms = 1234;
   rig.from_lead(msg, 3);
   rig.run(1000);
-  CHECK_EQ(rig.storage.writes, 1);
-  CHECK_EQ(rig.node->address(), 5);
+  CHECK_EQ(rig.node->address(), 5);  // applied at once
+  CHECK_EQ(rig.storage.writes, 0);   // the flash write waits for the confirming reply
   rig.from_lead(proto::Token{}, 3);
   rig.run(100);
   CHECK(rig.bus.take().empty());
+  rig.from_lead(proto::Ping{}, 5);
+  rig.run(100);
+  proto::Pong pong;
+  auto sent = rig.bus.take();
+  CHECK_EQ(sent.size(), 1u);
+  CHECK(sent[0].as(pong));
+  CHECK_EQ(pong.config.stall_timeout_ms, 1234);
+  CHECK_EQ(rig.storage.writes, 1);
   proto::NodeReport r;
   CHECK(rig.report(r));
   CHECK(!(r.status & NodeStatus::kDefaultAddress));
@@ -256,14 +264,22 @@ TEST(imu_is_read_only_well_before_the_next_token) {
 TEST(hunts_baud_when_nothing_valid_arrives) {
   Rig rig;
   CHECK_EQ(rig.bus.baud, node::kDefaultBaud);
-  rig.run(210000, 100);  // the command timeout (200 ms) without a valid frame
+  rig.run(190000, 100);
+  CHECK_EQ(rig.bus.baud_changes.size(), 1u);  // only begin()
+  rig.run(20000, 100);  // the command timeout (200 ms) without a valid frame
   CHECK_EQ(rig.bus.baud_changes.size(), 2u);
   CHECK_EQ(rig.bus.baud_changes[1], node::kSupportedBauds[1]);
+  rig.run(11 * 50000, 100);  // 50 ms per rate (a quarter of the command timeout)
+  // Every other try goes back to the last good rate; the others are tried in turn.
+  const std::vector<uint32_t> expect = {2000000, 1000000, 2000000, 1500000, 2000000, 3000000, 2000000,
+                                        4000000, 2000000, 6000000, 2000000, 1000000, 2000000};
+  CHECK_EQ(rig.bus.baud_changes.size(), expect.size());
+  for (size_t i = 0; i < expect.size(); ++i) CHECK_EQ(rig.bus.baud_changes[i], expect[i]);
   for (int i = 0; i < 50; ++i) {  // frames arrive at this rate: it stays
     rig.from_lead(proto::Ping{}, 6);
     rig.run(10000, 100);
   }
-  CHECK_EQ(rig.bus.baud_changes.size(), 2u);
+  CHECK_EQ(rig.bus.baud_changes.size(), expect.size());
 }
 
 TEST(watchdog_is_kicked_every_poll) {

@@ -60,6 +60,7 @@ void LeadNode::begin() {
   last_host_command_us_ = now;
   next_cycle_us_ = now;
   forward_idle_us_ = now;
+  return_quiet_us_ = now;
   next_pressure_us_ = now;
   next_stats_us_ = now + static_cast<uint32_t>(config_.stats_period_ms) * 1000u;
   hal_.pressure.write_setpoint_counts(0);
@@ -406,7 +407,13 @@ void LeadNode::plan_cycle(uint32_t now) {
   reported_mask_[idx] = 0;
   cycle_start_us_[idx] = now;
   bool probed = false;
-  for (uint8_t node = proto::address::kLocalFirst; node <= proto::address::kLocalLast; ++node) {
+  // With nobody to poll the bus would be idle: probe every cycle instead of at the re-probe period.
+  bool anyone_active = false;
+  for (const NodeEntry& e : nodes_) anyone_active = anyone_active || e.presence == Presence::kActive;
+  const uint32_t reprobe_us = anyone_active ? static_cast<uint32_t>(config_.reprobe_period_ms) * 1000u : 0;
+  for (uint8_t n = 0; n < proto::kNumLocals; ++n) {
+    // Round robin from after the last probed node, so each missing node gets its turn.
+    const uint8_t node = static_cast<uint8_t>(1 + (probe_cursor_ + n) % proto::kNumLocals);
     if (!enabled(node)) continue;
     NodeEntry& e = nodes_[node - 1];
     if (e.config_pending) {
@@ -414,22 +421,33 @@ void LeadNode::plan_cycle(uint32_t now) {
     } else if (e.presence == Presence::kActive) {
       insert_slot(slot_count_, Slot{SlotKind::kReport, node, node, 1, cycle, false, 0, false, 0});
       expected_mask_[idx] = static_cast<uint8_t>(expected_mask_[idx] | (1u << (node - 1)));
-    } else if (!probed && (!e.probed || time_reached(now, e.last_probe_us +
-                                                              static_cast<uint32_t>(config_.reprobe_period_ms) * 1000u))) {
+    } else if (!probed && (!e.probed || time_reached(now, e.last_probe_us + reprobe_us))) {
       probed = true;  // one probe per cycle: a dead bus segment costs at most one slot timeout each cycle
       e.probed = true;
       e.last_probe_us = now;
+      probe_cursor_ = node;
       insert_slot(slot_count_, Slot{SlotKind::kProbe, node, node, 1, cycle, false, 0, false, 0});
     }
   }
+  // Slots went in round-robin order; polling order must be by address, so sort the new ones.
+  sort_new_slots(slot_count_ - open_slots_[idx]);
   ++planned_cycles_;
   if (config_.cycle_period_us > 0) {
     next_cycle_us_ += config_.cycle_period_us;
     if (time_reached(now, next_cycle_us_)) next_cycle_us_ = now + config_.cycle_period_us;
   } else {
-    next_cycle_us_ = open_slots_[idx] == 0 ? now + kIdleCyclePeriodUs : now;
+    next_cycle_us_ = expected_mask_[idx] == 0 ? now + kIdleCyclePeriodUs : now;  // no reports: no rush
   }
-  if (open_slots_[idx] == 0) slot_done(cycle, now);
+  finish_ready_cycles(now);  // an empty cycle (nobody to poll or probe) ends at once
+}
+
+void LeadNode::sort_new_slots(size_t first) {
+  for (size_t i = first + 1; i < slot_count_; ++i)  // insertion sort of at most 6 slots, by address
+    for (size_t j = i; j > first && slots_[j - 1].entry > slots_[j].entry; --j) {
+      const Slot t = slots_[j];
+      slots_[j] = slots_[j - 1];
+      slots_[j - 1] = t;
+    }
 }
 
 bool LeadNode::slot_still_wanted(const Slot& slot) const {
@@ -478,11 +496,9 @@ void LeadNode::write_grant(Slot& slot, uint32_t now) {
 }
 
 uint32_t LeadNode::grant_write_time(const Slot& next) const {
-  // The next token must end after the front's reply: its predicted last byte (from when its first byte
-  // arrived), plus two byte times of receiver latency and the guard.
-  const Slot& front = slots_[0];
-  const uint32_t reply_end = front.first_byte_us + bytes_us(reply_bytes(front) - 1);
-  return reply_end + bytes_us(2) + settings_.grant_guard_us - bytes_us(grant_bytes(next));
+  // The next token must end after the return pair falls quiet (the last reply's predicted last byte),
+  // plus two byte times of receiver latency and the guard.
+  return return_quiet_us_ + bytes_us(2) + settings_.grant_guard_us - bytes_us(grant_bytes(next));
 }
 
 void LeadNode::pump_bus(uint32_t now) {
@@ -496,7 +512,8 @@ void LeadNode::pump_bus(uint32_t now) {
       continue;
     }
     if (!s.prefix_sent) write_prefix(s, now);
-    if (issued_ == 1 && (!slots_[0].first_byte || !time_reached(now, grant_write_time(s)))) break;
+    if (issued_ == 1 && !slots_[0].first_byte) break;  // the front may still answer
+    if (!time_reached(now, grant_write_time(s))) break;
     write_grant(s, now);
     ++issued_;
   }
@@ -513,6 +530,10 @@ void LeadNode::on_bus_byte(uint8_t byte, uint32_t now) {
     s.first_byte = true;
     s.first_byte_us = now;
     bus_decoder_.reset();
+    // The node sends its whole frame whatever we decode: a byte garbled into 0x00 ends our frame early,
+    // not its transmission. Nobody else is granted before this predicted end.
+    const uint32_t end = now + bytes_us(reply_bytes(s) - 1);
+    if (static_cast<int32_t>(end - return_quiet_us_) > 0) return_quiet_us_ = end;
   }
   if (!bus_decoder_.push(byte)) {
     if (byte == 0) finish_front(Outcome::kBadFrame, now);
@@ -669,6 +690,10 @@ bool LeadNode::accept_pong(const Slot& slot, const proto::Pong& pong, uint32_t n
 
 void LeadNode::slot_done(uint32_t cycle, uint32_t now) {
   --open_slots_[cycle & 1];
+  finish_ready_cycles(now);
+}
+
+void LeadNode::finish_ready_cycles(uint32_t now) {
   while (finished_cycles_ != planned_cycles_ && open_slots_[finished_cycles_ & 1] == 0) {
     finish_cycle(finished_cycles_, now);
     ++finished_cycles_;
@@ -719,7 +744,7 @@ uint32_t LeadNode::next_due_us() const {
                           : f.grant_end_us + config_.slot_timeout_us);
     if (issued_ == 1 && slot_count_ > 1 && f.first_byte) earliest(grant_write_time(slots_[1]));
   } else if (slot_count_ > 0) {
-    earliest(now);
+    earliest(grant_write_time(slots_[0]));
   }
   return due;
 }

@@ -139,6 +139,7 @@ class LeadNode {
   void check_slot_timeouts(uint32_t now);
   void finish_front(Outcome outcome, uint32_t now);
   void slot_done(uint32_t cycle, uint32_t now);
+  void finish_ready_cycles(uint32_t now);
   void finish_cycle(uint32_t cycle, uint32_t now);
   void accept_report(NodeEntry& e, const Slot& slot, const proto::NodeReport& r, uint8_t sequence, uint32_t now);
   bool accept_pong(const Slot& slot, const proto::Pong& pong, uint32_t now);
@@ -154,6 +155,7 @@ class LeadNode {
   size_t grant_bytes(const Slot& slot) const;
   uint32_t grant_write_time(const Slot& next) const;
   void insert_slot(size_t index, const Slot& slot);
+  void sort_new_slots(size_t first);
   void pop_front();
   void attribute_decoder_errors(uint8_t node);
   bool enabled(uint8_t node) const { return (config_.enabled_mask >> (node - 1)) & 1u; }
@@ -196,8 +198,10 @@ class LeadNode {
   uint8_t expected_mask_[2] = {0, 0};
   uint8_t reported_mask_[2] = {0, 0};
   uint32_t cycle_start_us_[2] = {0, 0};
+  uint8_t probe_cursor_ = 0;  // the last node probed
   uint32_t next_cycle_us_ = 0;
   uint32_t forward_idle_us_ = 0;  // when the forward pair has sent everything written so far
+  uint32_t return_quiet_us_ = 0;  // predicted end of the last reply on the return pair
 
   proto::BusStats stats_{};
   uint32_t next_stats_us_ = 0;

@@ -58,7 +58,21 @@ void LocalNode::poll() {
   if (time_reached(now, next_control_us_)) control_step(now);
   check_command_timeout(now);
   hunt_baud(now);
-  read_imu_when_quiet(now);
+  if (!store_config_when_quiet(now)) read_imu_when_quiet(now);
+}
+
+bool LocalNode::store_config_when_quiet(uint32_t now) {
+  // Flash writes block for milliseconds: do it right after a reply, when this node's next grant is furthest
+  // away (the lead's confirming PING then already has its answer), or when nobody polls.
+  if (!store_pending_ || !(replied_this_poll_ || time_reached(now, last_grant_us_ + kNotPolledUs))) {
+    replied_this_poll_ = false;
+    return false;
+  }
+  replied_this_poll_ = false;
+  store_pending_ = false;
+  config_stored_ = store_.save(config_) || config_stored_;
+  rx_after_block_ = true;
+  return true;
 }
 
 void LocalNode::handle_frame(uint32_t now, bool may_reply) {
@@ -68,6 +82,8 @@ void LocalNode::handle_frame(uint32_t now, bool may_reply) {
   have_lead_sequence_ = true;
   last_lead_sequence_ = h.sequence;
   last_valid_frame_us_ = now;
+  good_baud_index_ = baud_index_;
+  hunting_ = false;
   // Only frames addressed to this node: a broadcast grant would make every node answer at once.
   if (h.destination != config_.address) return;
 
@@ -92,9 +108,8 @@ void LocalNode::handle_frame(uint32_t now, bool may_reply) {
     case proto::NodeConfig::kType: {
       proto::NodeConfig msg;
       if (decoder_.decode(msg) && proto::valid(msg)) {
-        apply_config(msg.config);
-        config_stored_ = store_.save(msg.config) || config_stored_;
-        rx_after_block_ = true;  // the write blocked for milliseconds
+        apply_config(msg.config);  // at once; written to flash after the PING that confirms it
+        store_pending_ = true;
       } else {
         bump(invalid_frames_);
       }
@@ -134,6 +149,7 @@ bool LocalNode::send(const M& msg) {
   if (n == 0 || hal_.bus.write_space() < n) return false;
   hal_.bus.write(frame_, n);
   ++tx_sequence_;
+  replied_this_poll_ = true;
   return true;
 }
 
@@ -185,14 +201,22 @@ void LocalNode::check_command_timeout(uint32_t now) {
 }
 
 uint32_t LocalNode::baud_dwell_us() const {
-  const uint32_t timeout = static_cast<uint32_t>(config_.command_timeout_ms) * 1000u;
-  return timeout > kMinBaudDwellUs ? timeout : kMinBaudDwellUs;
+  const uint32_t quarter = static_cast<uint32_t>(config_.command_timeout_ms) * 250u;
+  return quarter > kMinBaudDwellUs ? quarter : kMinBaudDwellUs;
 }
 
 void LocalNode::hunt_baud(uint32_t now) {
-  // Nothing valid heard for a while: the lead may run at another rate (SET_CONFIG); try the next one.
-  if (!time_reached(now, last_valid_frame_us_ + baud_dwell_us())) return;
-  baud_index_ = (baud_index_ + 1) % (sizeof kSupportedBauds / sizeof kSupportedBauds[0]);
+  // Silent for a whole command timeout: the lead may have moved to another rate (SET_CONFIG), or the cable
+  // is out. Try the other rates in turn, going back to the last good one every other step, so a node
+  // finds a new rate within 10 dwells and is back within 2 when the old one returns.
+  const uint32_t wait = hunting_ ? baud_dwell_us() : static_cast<uint32_t>(config_.command_timeout_ms) * 1000u;
+  if (!time_reached(now, last_valid_frame_us_ + wait)) return;
+  constexpr size_t kRates = sizeof kSupportedBauds / sizeof kSupportedBauds[0];
+  hunting_ = true;
+  ++hunt_step_;
+  size_t next = good_baud_index_;
+  if (hunt_step_ % 2 == 1) next = (good_baud_index_ + 1 + (hunt_step_ / 2) % (kRates - 1)) % kRates;
+  baud_index_ = next;
   hal_.bus.set_baud(kSupportedBauds[baud_index_]);
   decoder_.reset();
   last_valid_frame_us_ = now;
@@ -214,7 +238,7 @@ uint32_t LocalNode::next_due_us() const {
     if (static_cast<int32_t>(t - due) < 0) due = t;
   };
   if (!command_timed_out_) earliest(command_deadline_us());
-  earliest(last_valid_frame_us_ + baud_dwell_us());
+  earliest(last_valid_frame_us_ + (hunting_ ? baud_dwell_us() : static_cast<uint32_t>(config_.command_timeout_ms) * 1000u));
   earliest(imu_.next_due_us());
   return due;
 }

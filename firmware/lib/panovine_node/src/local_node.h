@@ -45,7 +45,7 @@ class LocalNode {
   static constexpr uint32_t kI2cBudgetUs = 400;       // longest IMU transaction, with margin
   static constexpr uint32_t kImuOverdueUs = 100000;   // read anyway after waiting this long for a quiet window
   static constexpr uint32_t kNotPolledUs = 50000;     // no grant this long: the node is not being polled
-  static constexpr uint32_t kMinBaudDwellUs = 50000;  // baud hunting: shortest time per rate
+  static constexpr uint32_t kMinBaudDwellUs = 20000;  // baud hunting: shortest time per rate
 
   LocalNode(const LocalHal& hal, const LocalSettings& settings, proto::ResetCause reset_cause);
 
@@ -77,6 +77,7 @@ class LocalNode {
   void check_command_timeout(uint32_t now);
   void hunt_baud(uint32_t now);
   void read_imu_when_quiet(uint32_t now);
+  bool store_config_when_quiet(uint32_t now);
   uint32_t baud_dwell_us() const;
   uint32_t command_deadline_us() const;
 
@@ -91,6 +92,8 @@ class LocalNode {
 
   proto::NodeConfigData config_;
   bool config_stored_ = false;
+  bool store_pending_ = false;  // a NODE_CONFIG is applied but not yet written to storage
+  bool replied_this_poll_ = false;
   PositionLoopConfig loop_{};
 
   uint32_t boot_us_ = 0;
@@ -110,6 +113,9 @@ class LocalNode {
   uint32_t reports_sent_ = 0;
 
   size_t baud_index_ = 0;
+  size_t good_baud_index_ = 0;  // where the lead was last heard
+  bool hunting_ = false;
+  uint32_t hunt_step_ = 0;
   uint32_t last_valid_frame_us_ = 0;
 
   bool had_token_ = false;
