@@ -34,6 +34,11 @@ target_include_directories(pv_sim PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(pv_sim PRIVATE panovine_node)
 target_compile_options(pv_sim PRIVATE ${WARNINGS})
 
+# The Teensy 4 register code is plain C++ too: its pure parts (reset-cause decoding) are unit-tested here.
+add_library(panovine_teensy4 STATIC ${FIRMWARE_DIR}/lib/panovine_teensy4/src/teensy4_registers.cpp)
+target_include_directories(panovine_teensy4 PUBLIC ${FIRMWARE_DIR}/lib/panovine_teensy4/src ${PANOVINE_PROTOCOL_INCLUDE})
+target_compile_options(panovine_teensy4 PRIVATE ${WARNINGS})
+
 # C++ unit tests: one program per firmware/test/test_*/ folder (the PlatformIO layout), each printing
 # "PASS name" / "FAIL name: why" lines and exiting non-zero on a failure.
 file(GLOB TEST_DIRS LIST_DIRECTORIES true ${FIRMWARE_DIR}/test/test_*)
@@ -43,7 +48,7 @@ foreach(dir ${TEST_DIRS})
     file(GLOB test_sources CONFIGURE_DEPENDS ${dir}/*.cpp)
     add_executable(${name} ${test_sources})
     target_include_directories(${name} PRIVATE ${FIRMWARE_DIR}/test)
-    target_link_libraries(${name} PRIVATE panovine_node)
+    target_link_libraries(${name} PRIVATE panovine_node panovine_teensy4)
     target_compile_options(${name} PRIVATE ${WARNINGS})
   endif()
 endforeach()

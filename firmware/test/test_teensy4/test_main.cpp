@@ -1,0 +1,35 @@
+// Reset cause from the i.MX RT1062 SRC_SRSR bits (and the Teensy core's fault-reboot mark in SRC_GPR5).
+#include "teensy4_registers.h"
+#include "unit_check.h"
+
+using namespace panovine::teensy4;
+using panovine::proto::ResetCause;
+
+TEST(power_on_and_program_button_read_as_power_on) {
+  CHECK(decode_reset_cause(kSrsrIppResetB, 0) == ResetCause::kPowerOn);
+}
+
+TEST(rtwdog_and_wdog1_are_watchdog) {
+  CHECK(decode_reset_cause(kSrsrWdog3RstB, 0) == ResetCause::kWatchdog);
+  CHECK(decode_reset_cause(kSrsrWdogRstB, 0) == ResetCause::kWatchdog);
+}
+
+TEST(watchdog_wins_over_the_reset_pin_bit) {
+  CHECK(decode_reset_cause(kSrsrWdog3RstB | kSrsrIppResetB, 0) == ResetCause::kWatchdog);
+}
+
+TEST(sysresetreq_is_software_unless_the_fault_handler_marked_it) {
+  CHECK(decode_reset_cause(kSrsrLockupSysresetreq, 0) == ResetCause::kSoftware);
+  CHECK(decode_reset_cause(kSrsrLockupSysresetreq, kGpr5FaultReboot) == ResetCause::kLockup);
+}
+
+TEST(other_causes) {
+  CHECK(decode_reset_cause(kSrsrTempsenseRstB, 0) == ResetCause::kTemperature);
+  CHECK(decode_reset_cause(kSrsrJtagSwRst, 0) == ResetCause::kJtag);
+  CHECK(decode_reset_cause(kSrsrJtagRstB, 0) == ResetCause::kJtag);
+  CHECK(decode_reset_cause(kSrsrIppUserResetB, 0) == ResetCause::kExternalPin);
+  CHECK(decode_reset_cause(0, 0) == ResetCause::kUnknown);
+  CHECK(decode_reset_cause(kSrsrCsuResetB, 0) == ResetCause::kUnknown);
+}
+
+int main() { return unit::run_all(); }

@@ -1,0 +1,102 @@
+"""`panovine firmware-sim` end to end: the simulated lead behind a real pseudo-terminal, opened with pyserial and
+spoken to with the Python codec, exactly as the host library talks to the robot's USB serial port."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import serial
+
+from panovine import protocol as P
+from panovine.firmware import build_native
+
+CLI = [sys.executable, "-c", "import sys; from panovine.cli import main; sys.exit(main())", "firmware-sim"]
+
+
+def _wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise AssertionError(f"no {what} within {timeout} s")
+
+
+@pytest.fixture
+def firmware_sim(tmp_path):
+    build_native()  # so the subprocess finds the library built
+    link = tmp_path / "panovine-lead"
+    proc = subprocess.Popen([*CLI, "--nodes", "6", "--link", str(link)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: link.is_symlink() or proc.poll() is not None, 60, "pty link")
+        assert proc.poll() is None, proc.stderr.read()
+        yield proc, link
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=10)
+
+
+def test_handshake_and_snapshots_over_the_pty(firmware_sim):
+    proc, link = firmware_sim
+    decoder = P.FrameDecoder()
+    received: list[P.Packet] = []
+    with serial.Serial(str(link), timeout=0.05) as port:
+        port.reset_input_buffer()
+        port.write(P.encode(P.Hello(nonce=0x5EED)))
+
+        def hello_reply():
+            received.extend(decoder.feed(port.read(4096)))
+            return [p.message for p in received if isinstance(p.message, P.HelloReply)]
+
+        reply = _wait_for(hello_reply, 5, "HELLO_REPLY")[0]
+        assert reply.schema_hash == P.SCHEMA_HASH
+        assert reply.nonce == 0x5EED
+        received.clear()
+        start = time.monotonic()
+        while time.monotonic() - start < 0.5:
+            received.extend(decoder.feed(port.read(4096)))
+    snaps = [p.message for p in received if isinstance(p.message, P.BusSnapshot)]
+    assert len(snaps) >= 100  # real-time pacing at ~600 cycles/s; a slow CI machine may lag a little
+    assert all(b.cycle > a.cycle for a, b in zip(snaps, snaps[1:]))
+    assert all(node.present for node in snaps[-1].nodes)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0
+    assert not os.path.lexists(link)  # the link is removed on the way out
+
+
+def test_fast_run_for_a_duration_exits_by_itself(tmp_path):
+    build_native()
+    link = tmp_path / "lead"
+    proc = subprocess.run([*CLI, "--link", str(link), "--fast", "--duration", "0.3", "--quiet"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert not os.path.lexists(link)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--nodes", "9"], "--nodes 9"),
+    (["--error-rate", "2"], "--error-rate"),
+])
+def test_bad_arguments_are_one_line_errors(tmp_path, args, message):
+    proc = subprocess.run([*CLI, "--link", str(tmp_path / "x"), *args], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_refuses_to_replace_a_regular_file(tmp_path):
+    build_native()
+    taken = tmp_path / "taken"
+    taken.write_text("not a pty")
+    proc = subprocess.run([*CLI, "--link", str(taken), "--fast", "--duration", "0.1"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 1
+    assert "not a symlink" in proc.stderr
+    assert taken.read_text() == "not a pty"
