@@ -24,30 +24,42 @@ _RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.2
 _GRAY = torch.tensor([0.299, 0.587, 0.114])
 
 
-def color_jitter(images: torch.Tensor, augment: AugmentConfig, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Independent random brightness, contrast, saturation and hue per image. images: (N, 3, H, W) in [0, 1]."""
-    n = images.shape[0]
-    device = images.device
+def jitter_transforms(mean_rgb: torch.Tensor, augment: AugmentConfig, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-image colour transforms x -> M x + o, (N, 3, 3) and (N, 3), composing random brightness,
+    contrast (about the image's mean grey), saturation (about each pixel's grey) and hue (a rotation
+    in YIQ). Every step is affine in RGB, so the whole jitter is one matrix per image: one pass over
+    the pixels instead of one per step. mean_rgb: (N, 3), each image's mean colour."""
+    n, device = mean_rgb.shape[0], mean_rgb.device
 
     def factor(amount: float) -> torch.Tensor:
-        u = torch.rand(n, 1, 1, 1, generator=generator, device=device)
+        u = torch.rand(n, generator=generator, device=device)
         return 1.0 + amount * (2.0 * u - 1.0)
 
-    gray_weights = _GRAY.to(device).view(1, 3, 1, 1)
-    x = images * factor(augment.brightness)
-    mean = (x * gray_weights).sum(1, keepdim=True).mean((2, 3), keepdim=True)
-    x = (x - mean) * factor(augment.contrast) + mean
-    gray = (x * gray_weights).sum(1, keepdim=True)
-    x = (x - gray) * factor(augment.saturation) + gray
+    eye = torch.eye(3, device=device).expand(n, 3, 3)
+    gray = _GRAY.to(device)
+    brightness, contrast, saturation = factor(augment.brightness), factor(augment.contrast), factor(augment.saturation)
+    # brightness then contrast: c * b * x + (1 - c) * mean grey of (b * x)
+    matrix = (contrast * brightness)[:, None, None] * eye
+    offset = ((1.0 - contrast) * brightness * (mean_rgb @ gray))[:, None].expand(n, 3)
+    # saturation: s * y + (1 - s) * grey(y), applied to y = matrix x + offset
+    blend = saturation[:, None, None] * eye + (1.0 - saturation)[:, None, None] * gray.expand(3, 3)[None]
+    matrix, offset = blend @ matrix, (blend @ offset[..., None])[..., 0]
     if augment.hue > 0:
         to_yiq = _RGB_TO_YIQ.to(device)
-        yiq = torch.einsum("ij,njhw->nihw", to_yiq, x)
         angle = (2.0 * torch.rand(n, generator=generator, device=device) - 1.0) * augment.hue * 2.0 * math.pi
-        cos, sin = torch.cos(angle).view(n, 1, 1), torch.sin(angle).view(n, 1, 1)
-        i, q = yiq[:, 1], yiq[:, 2]
-        yiq = torch.stack([yiq[:, 0], cos * i - sin * q, sin * i + cos * q], dim=1)
-        x = torch.einsum("ij,njhw->nihw", torch.linalg.inv(to_yiq), yiq)
-    return x.clamp(0.0, 1.0)
+        rotation = eye.clone()
+        rotation[:, 1, 1], rotation[:, 1, 2] = torch.cos(angle), -torch.sin(angle)
+        rotation[:, 2, 1], rotation[:, 2, 2] = torch.sin(angle), torch.cos(angle)
+        hue = torch.linalg.inv(to_yiq) @ rotation @ to_yiq
+        matrix, offset = hue @ matrix, (hue @ offset[..., None])[..., 0]
+    return matrix, offset
+
+
+def color_jitter(images: torch.Tensor, augment: AugmentConfig, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Independent random brightness, contrast, saturation and hue per image. images: (N, 3, H, W) in [0, 1]."""
+    matrix, offset = jitter_transforms(images.mean((2, 3)), augment, generator)
+    flat = images.flatten(2)
+    return torch.baddbmm(offset[..., None], matrix, flat).clamp_(0.0, 1.0).view_as(images)
 
 
 class ImagePipeline(nn.Module):
@@ -66,13 +78,12 @@ class ImagePipeline(nn.Module):
         """frames: (..., 3, H, W) uint8 RGB; keep: bool broadcastable to frames.shape[:-3] (False = black frame,
         applied in training only). Returns float (..., 3, S, S) normalised for the encoder."""
         lead = frames.shape[:-3]
-        x = frames.reshape(-1, *frames.shape[-3:]).float().div_(255.0)
+        x = frames.reshape(-1, *frames.shape[-3:]).float().mul_(1.0 / 255.0)
         if x.shape[-2:] != (self.input_size, self.input_size):
             x = F.interpolate(x, size=(self.input_size, self.input_size), mode="bilinear", antialias=True, align_corners=False)
         if self.training:
             x = color_jitter(x, self.augment, generator)
             if keep is not None:
-                keep_flat = keep.expand(lead).reshape(-1, 1, 1, 1).to(x.dtype)
-                x = x * keep_flat
-        x = (x - self.mean) / self.std
+                x.mul_(keep.expand(lead).reshape(-1, 1, 1, 1).to(x.dtype))
+        x = x.sub_(self.mean).div_(self.std)
         return x.reshape(*lead, *x.shape[-3:])

@@ -124,6 +124,36 @@ def test_image_pipeline_uses_encoder_normalisation_and_jitter_only_in_training()
     assert not torch.allclose(jittered[0], jittered[1])  # per-image, not per-batch parameters
 
 
+def sequential_jitter(x, augment, generator):
+    """Reference: the four jitter steps one after the other, with the same random draws."""
+    n = x.shape[0]
+    b, c, s = (1.0 + a * (2.0 * torch.rand(n, generator=generator) - 1.0) for a in (augment.brightness, augment.contrast, augment.saturation))
+    angle = (2.0 * torch.rand(n, generator=generator) - 1.0) * augment.hue * 2.0 * math.pi
+    gray_w = torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
+    x = x * b.view(n, 1, 1, 1)
+    mean = (x * gray_w).sum(1, keepdim=True).mean((2, 3), keepdim=True)
+    x = (x - mean) * c.view(n, 1, 1, 1) + mean
+    gray = (x * gray_w).sum(1, keepdim=True)
+    x = (x - gray) * s.view(n, 1, 1, 1) + gray
+    yiq = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+    y = torch.einsum("ij,njhw->nihw", yiq, x)
+    cos, sin = angle.cos().view(n, 1, 1), angle.sin().view(n, 1, 1)
+    y = torch.stack([y[:, 0], cos * y[:, 1] - sin * y[:, 2], sin * y[:, 1] + cos * y[:, 2]], 1)
+    return torch.einsum("ij,njhw->nihw", torch.linalg.inv(yiq), y).clamp(0, 1)
+
+
+def test_color_jitter_is_the_composition_of_its_steps_and_keeps_black_black():
+    from panovine.policy.images import color_jitter
+
+    augment = load_config("paper").augment
+    x = torch.rand(6, 3, 8, 8) * 0.8 + 0.1
+    x[0] = 0.0  # a black frame (hidden or dead camera)
+    out = color_jitter(x, augment, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(out, sequential_jitter(x, augment, torch.Generator().manual_seed(3)), rtol=1e-4, atol=1e-5)
+    assert torch.equal(out[0], torch.zeros(3, 8, 8))
+    assert out.min() >= 0 and out.max() <= 1
+
+
 def test_clip_preset_takes_clip_statistics_not_imagenet():
     config = load_config("paper", ["model.encoder.pretrained=false", "model.depth=1", "model.emb_dim=64"])
     policy = DiffusionPolicy(config, num_cameras=1)

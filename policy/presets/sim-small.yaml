@@ -1,5 +1,6 @@
 # A policy that trains on 2 CPU cores against the simulator (bench/sim_eval.py): a tiny ViT trained from
-# scratch on small views, a narrow DiT. Everything not listed keeps the paper value (config.py defaults).
+# scratch on the simulator's 64x64 views (16x16 patches: 16 tokens, so no resize and little compute),
+# a narrow DiT. Everything not listed keeps the paper value (config.py defaults).
 model:
   emb_dim: 128
   depth: 3
@@ -9,8 +10,8 @@ model:
   encoder:
     name: vit_tiny_patch16_224
     pretrained: false
-    image_size: 32
-    model_kwargs: {patch_size: 8, embed_dim: 64, depth: 2, num_heads: 2}
+    image_size: 64
+    model_kwargs: {patch_size: 16, embed_dim: 64, depth: 2, num_heads: 2}
 data:
   num_workers: 1
 train:

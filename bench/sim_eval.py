@@ -1,0 +1,189 @@
+"""The paper's comparison, reproduced in the simulator on 2 CPU cores (the full run fits in 90 minutes).
+
+1. collect expert demonstrations of `course` and `reach` (`panovine sim collect`);
+2. train the sim-small policy once per method (`panovine train`): ours (rebalanced, 19 cameras) on both
+   tasks, no rebalancing on course, single (first) camera on reach, as in the paper;
+3. evaluate every method on the same held-out seeds (`panovine eval`), plus open-loop replay of the
+   first demonstration on both tasks;
+4. print the table (method x task -> successes / rollouts) as markdown, then one JSON line.
+
+    .venv/bin/python bench/sim_eval.py                 # full run, outputs in out/sim_eval/
+    .venv/bin/python bench/sim_eval.py --quick         # smoke run: tiny model, 3-s scenes, < 1 min
+
+Jobs run as subprocesses, `--jobs` at a time, one torch thread each (two single-threaded processes use
+2 cores far better than one two-threaded process on a shared machine). Finished phases are reused
+when the output directory already holds them (`--fresh` starts over).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import yaml
+
+TASKS = ("course", "reach")
+# (method, task) pairs of the paper's tables; replay needs no training.
+PAIRS = (
+    ("ours", "course"),
+    ("no_rebalancing", "course"),
+    ("replay", "course"),
+    ("ours", "reach"),
+    ("single_camera", "reach"),
+    ("replay", "reach"),
+)
+METHOD_OVERRIDES = {
+    "ours": [],
+    "no_rebalancing": ["data.rebalance_ratio=null"],
+    "single_camera": ["data.cameras=[0]"],
+}
+QUICK_MODEL = [
+    "model.emb_dim=32",
+    "model.depth=1",
+    "model.heads=2",
+    "model.encoder.image_size=16",
+    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
+    "train.batch_size=8",
+    "train.max_steps=2",
+    "data.num_workers=0",
+    "data.val_fraction=0",
+    "data.only_successful=false",  # 3-s demonstrations never reach the goal
+]
+SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
+
+
+def panovine(*args: str) -> list[str]:
+    return [sys.executable, "-m", "panovine", *args]
+
+
+def run_logged(command: list[str], log: Path) -> None:
+    """Run one job, its output into `log`; a failure stops the bench with the log's tail."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    with log.open("w") as f:
+        done = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT, env=env)
+    if done.returncode != 0:
+        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
+        raise SystemExit(f"failed ({done.returncode}): {' '.join(command)}\n{tail}")
+
+
+def run_all(jobs: list[tuple[list[str], Path]], parallel: int, label: str) -> float:
+    started = time.perf_counter()
+    print(f"{label}: {len(jobs)} job(s), {parallel} at a time", flush=True)
+    with ThreadPoolExecutor(max_workers=parallel) as pool:
+        for future in [pool.submit(run_logged, command, log) for command, log in jobs]:
+            future.result()
+    return time.perf_counter() - started
+
+
+def short_scene(task: str, seconds: float, where: Path) -> str:
+    """A copy of `task`'s scene with a shorter time limit (quick mode)."""
+    from panovine.sim.scenes import scene_path
+
+    spec = yaml.safe_load(scene_path(task).read_text())
+    spec["time_limit"] = seconds
+    path = where / f"{task}_short.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return str(path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/sim_eval", help="working directory (default out/sim_eval)")
+    parser.add_argument("--demos", type=int, default=30, help="expert demonstrations per task (default 30)")
+    parser.add_argument("--seeds", type=int, default=10, help="evaluation rollouts per method and task (default 10)")
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: the sim-small preset's)")
+    parser.add_argument("--image-size", type=int, default=64, help="recorded view size (default 64)")
+    parser.add_argument("--jobs", type=int, default=2, help="subprocesses at a time (default 2: one per core)")
+    parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 3-s scenes, 2 demos, 1 seed")
+    parser.add_argument("--fresh", action="store_true", help="delete --out first instead of reusing finished phases")
+    args = parser.parse_args()
+
+    out = Path(args.out)
+    if args.fresh and out.exists():
+        shutil.rmtree(out)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    demos, seeds, size = (2, 1, 32) if args.quick else (args.demos, args.seeds, args.image_size)
+    scenes = {task: short_scene(task, 3.0, out) for task in TASKS} if args.quick else {task: task for task in TASKS}
+    train_overrides = list(QUICK_MODEL) if args.quick else []
+    if args.epochs is not None:
+        train_overrides.append(f"train.epochs={args.epochs}")
+    started = time.perf_counter()
+    phases: dict[str, float] = {}
+
+    # 1. demonstrations
+    stores = {task: out / f"{task}.zarr" for task in TASKS}
+    jobs = [
+        (panovine("sim", "collect", "--task", scenes[task], "--episodes", str(demos), "--out", str(stores[task]), "--image-size", str(size), "--no-progress"), out / "logs" / f"collect_{task}.log")
+        for task in TASKS
+        if not stores[task].exists()
+    ]
+    phases["collect_s"] = run_all(jobs, args.jobs, "collect")
+
+    # 2. training
+    trained = sorted({(m, t) for m, t in PAIRS if m != "replay"})
+    runs = {pair: out / "runs" / f"{pair[0]}_{pair[1]}" for pair in trained}
+    jobs = []
+    for (method, task), run in runs.items():
+        if (run / "latest" / "config.json").is_file():
+            continue
+        shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
+        command = panovine("train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress")
+        for override in [*METHOD_OVERRIDES[method], *train_overrides]:
+            command += ["--set", override]
+        jobs.append((command, out / "logs" / f"train_{method}_{task}.log"))
+    phases["train_s"] = run_all(jobs, args.jobs, "train")
+
+    # 3. evaluation on the same seeds
+    seed_range = f"{SEED_BASE}-{SEED_BASE + seeds - 1}"
+    results = {pair: out / "results" / f"{pair[0]}_{pair[1]}.json" for pair in PAIRS}
+    jobs = []
+    for (method, task), result in results.items():
+        if result.is_file():
+            continue
+        source = ["--replay", str(stores[task])] if method == "replay" else [str(runs[(method, task)] / "latest")]
+        command = panovine("eval", *source, "--task", scenes[task], "--seeds", seed_range, "--out", str(result), "--threads", "1", "--no-progress")
+        if method == "replay" and args.quick:
+            command += ["--replay-episode", "0"]
+        jobs.append((command, out / "logs" / f"eval_{method}_{task}.log"))
+    phases["eval_s"] = run_all(jobs, args.jobs, "eval")
+
+    # 4. the table
+    from panovine.episodes import EpisodeStore
+
+    reports = {pair: json.loads(path.read_text()) for pair, path in results.items()}
+    expert = {task: EpisodeStore(stores[task]).episodes for task in TASKS}
+    methods = ["expert (demos)", *dict.fromkeys(m for m, _ in PAIRS)]
+    lines = ["| method | " + " | ".join(TASKS) + " |", "|---|" + "---|" * len(TASKS)]
+    for method in methods:
+        cells = []
+        for task in TASKS:
+            if method == "expert (demos)":
+                episodes = expert[task]
+                cells.append(f"{sum(e.success for e in episodes)}/{len(episodes)}")
+            elif (method, task) in reports:
+                report = reports[(method, task)]
+                failures = ", ".join(f"{k} {v}" for k, v in report["failures"].items())
+                cells.append(f"{report['successes']}/{report['rollouts']}" + (f" ({failures})" if failures else ""))
+            else:
+                cells.append("—")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    print("\n".join(lines))
+    figures = {f"{task}_{method}": reports[(method, task)]["success_rate"] for method, task in PAIRS}
+    figures.update({f"{task}_expert_demo_success": sum(e.success for e in expert[task]) / max(1, len(expert[task])) for task in TASKS})
+    figures.update({"rollouts_per_cell": seeds, "demos_per_task": demos, "image_size": size, "quick": args.quick})
+    figures.update({k: round(v, 1) for k, v in phases.items()})
+    figures["wall_s"] = round(time.perf_counter() - started, 1)
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
