@@ -91,7 +91,10 @@ class YamlFields:
         return np.asarray(value, dtype=float)
 
     def text(self, key: str, choices: tuple[str, ...] | None = None, default: Any = _REQUIRED) -> str:
-        value = self.raw(key, default)
+        if default is not _REQUIRED and key not in self._data:
+            self._read.add(key)
+            return default
+        value = self.raw(key)
         if not isinstance(value, str):
             raise self.error(key, f"expected a string, got {value!r}")
         if choices is not None and value not in choices:

@@ -1,0 +1,285 @@
+"""The privileged scripted expert: solves a scene the way a teleoperator would, from the true state of
+the world (body, tip, joints, objects) and the plan the scene file gives under `expert:`.
+
+A plan is a list of steps, carried out in order:
+- `grow_until: {tip_in: REGION | length: L | length_grown: D | done: true}`: grow at a pace the tip
+  can take (never faster, so the base does not buckle), steering nothing;
+- `aim: {joint: J, at: POINT}`: stop growing, turn yaw joint J so that the tip's straight-on path passes
+  through POINT (computed from where the body actually is), wait until the joint has settled, and
+  correct once more if backlash or a blocked body left it off; `aim: {joint: J, heading_deg: H}`
+  does the same for a direction of the tip in the horizontal plane (degrees from +x towards +y);
+- `bend: {joint: J, angle_deg: A}`: stop growing and move joint J to A (a pitch lift, say); a joint
+  the scene blocks is left where it stopped.
+POINT and REGION may carry `varies_with` / `offset` like scene items, so they follow the episode's
+layout (a privileged expert knows where the obstacle is). A joint that is not out of the tube yet is
+first grown out. Output: one `PositionAction` per call, meant for 15 Hz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from panovine.robot import PositionAction
+from panovine.robot_model import ModelConfigError, YamlFields
+from panovine.sim.scenes import Placement, Region, SceneInstance
+
+CRUISE = 0.85  # fraction of the tip's speed limit that the expert feeds
+_SETTLE_SPEED = np.deg2rad(1.0)  # rad/s: a joint slower than this has settled
+_AIM_TOLERANCE = np.deg2rad(1.5)
+_STEP_TIMEOUT = 5.0  # s a steering step may take before the expert moves on (a blocked joint)
+_CORRECTIONS = 2
+_STALL_PATIENCE = 0.5  # s of stalled tip before the expert backs off
+_BACK_OFF = 0.12  # m it retracts before steering again
+_RECOVERIES = 3
+
+
+@dataclass(frozen=True)
+class GrowUntil:
+    region: Region | None = None
+    length: float | None = None
+    length_grown: float | None = None
+    done: bool = False
+
+
+@dataclass(frozen=True)
+class Aim:
+    joint: int
+    at: np.ndarray | None = None  # a point the tip's path must pass through
+    heading: np.ndarray | None = None  # or a horizontal direction for the tip
+
+
+@dataclass(frozen=True)
+class Bend:
+    joint: int
+    angle: float
+
+
+@dataclass(frozen=True)
+class Retract:
+    """Not in plans: the expert's own back-off when the tip stalls."""
+
+    length: float
+
+
+Step = GrowUntil | Aim | Bend
+
+
+def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
+    """The scene's `expert:` plan as steps in this episode's coordinates; errors name the key."""
+    spec = scene.spec
+    top = YamlFields({"expert": spec.expert}, "", f"{spec.name} scene")
+    plan = top.sub("expert")
+    steps: list[Step] = []
+
+    def placed(fields: YamlFields, key: str) -> np.ndarray:
+        point = fields.vector(key, 3)
+        return scene.transform.point(point, Placement.read(fields, spec.choices, spec.offsets))
+
+    def joint(fields: YamlFields, axis: str | None) -> int:
+        j = int(fields.number("joint", minimum=0, maximum=len(joint_axes) - 1))
+        if axis is not None and joint_axes[j] != axis:
+            raise fields.error("joint", f"joint {j} is a {joint_axes[j]} joint; aim needs a {axis} joint")
+        return j
+
+    for fields in plan.sub_items("steps"):
+        kinds = [k for k in ("grow_until", "aim", "bend") if fields.has(k)]
+        if len(kinds) != 1:
+            raise fields.error(None, "each step needs exactly one of grow_until, aim, bend")
+        step = fields.sub(kinds[0])
+        if kinds[0] == "grow_until":
+            if step.has("tip_in"):
+                r = step.sub("tip_in")
+                steps.append(GrowUntil(region=Region(placed(r, "center"), r.vector("half", 3))))
+                r.finish()
+            elif step.has("length"):
+                steps.append(GrowUntil(length=step.number("length", minimum=0)))
+            elif step.has("length_grown"):
+                steps.append(GrowUntil(length_grown=step.number("length_grown", minimum=0)))
+            elif step.raw("done", False) is True:
+                steps.append(GrowUntil(done=True))
+            else:
+                raise step.error(None, "give one of tip_in, length, length_grown, done: true")
+        elif kinds[0] == "aim":
+            j = joint(step, "yaw")
+            if step.has("at") == step.has("heading_deg"):
+                raise step.error(None, "give exactly one of at, heading_deg")
+            if step.has("at"):
+                steps.append(Aim(joint=j, at=placed(step, "at")))
+            else:
+                angle = np.deg2rad(step.number("heading_deg"))
+                direction = np.array([np.cos(angle), np.sin(angle), 0.0])
+                placement = Placement.read(step, spec.choices, spec.offsets)
+                steps.append(Aim(joint=j, heading=scene.transform.direction(direction, placement)))
+        else:
+            steps.append(Bend(joint=joint(step, None), angle=float(np.deg2rad(step.number("angle_deg")))))
+        step.finish()
+        fields.finish()
+    plan.finish()
+    if not steps:
+        raise ModelConfigError(f"{spec.name} scene: expert.steps is empty")
+    return steps
+
+
+class ScriptedExpert:
+    """Call `act()` once per control step (after `robot.observe()` if you record); it returns the
+    PositionAction to send. Uses `robot.physics` and `robot.scene` (privileged).
+
+    Reacting like an operator: when the tip stalls against something while growing, it stops feeding
+    (no buckling), backs the tip off a little and repeats the last steering step, now from the state
+    the body is really in; it gives up on that after `_RECOVERIES` tries."""
+
+    def __init__(self, robot):
+        self.robot = robot
+        self.physics = robot.physics
+        self.agenda: list[Step | Retract] = list(read_plan(robot.scene, tuple(j.axis for j in robot.model.joints)))
+        self.index = 0
+        self.targets = self.physics.q.copy()  # hold the joints as the episode found them
+        self.recoveries = 0
+        self._step_started: float | None = None
+        self._step_length = 0.0
+        self._corrections = 0
+        self._stalled_since: float | None = None
+
+    @property
+    def step(self) -> Step | Retract | None:
+        return self.agenda[self.index] if self.index < len(self.agenda) else None
+
+    def act(self) -> PositionAction:
+        physics = self.physics
+        length = physics.odometer_length  # hold the spool unless a step grows or retracts
+        while (step := self.step) is not None:
+            if self._step_started is None:
+                self._begin(step)
+            if isinstance(step, Retract):
+                if self._step_length - physics.length >= step.length or physics.t - self._step_started > _STEP_TIMEOUT:
+                    self._next()
+                    continue
+                length = physics.odometer_length - step.length
+                break
+            if isinstance(step, GrowUntil):
+                if self._grown_enough(step):
+                    self._next()
+                    continue
+                if self._stalled_too_long() and self._recover():
+                    continue
+                length = self._feed()
+                break
+            if physics.length < physics.model.joints[step.joint].s + 0.03:
+                length = self._feed()  # grow the joint out of the tube first
+                break
+            if self._steer(step):
+                self._next()
+                continue
+            break
+        return PositionAction(base_length=length, joint_angles=self.targets.astype(np.float32))
+
+    def _begin(self, step: Step | Retract) -> None:
+        self._step_started = self.physics.t
+        self._step_length = self.physics.length
+        self._corrections = 0
+        self._stalled_since = None
+        if isinstance(step, Bend):
+            self.targets[step.joint] = self._clip(step.joint, step.angle)
+        elif isinstance(step, Aim):
+            self.targets[step.joint] = self._clip(step.joint, self.physics.q[step.joint] + self._aim_correction(step))
+
+    def _next(self) -> None:
+        self.index += 1
+        self._step_started = None
+
+    def _grown_enough(self, step: GrowUntil) -> bool:
+        physics = self.physics
+        if step.region is not None:
+            return step.region.contains(physics.tip())
+        if step.length is not None:
+            return physics.length >= step.length
+        if step.length_grown is not None:
+            return physics.length - self._step_length >= step.length_grown
+        return False  # done: grow until the task ends
+
+    def _stalled_too_long(self) -> bool:
+        if not self.physics.stalled:
+            self._stalled_since = None
+            return False
+        if self._stalled_since is None:
+            self._stalled_since = self.physics.t
+        return self.physics.t - self._stalled_since >= _STALL_PATIENCE
+
+    def _recover(self) -> bool:
+        """Back off and steer again with the last aim before this step; False when there is none
+        or the tries are used up."""
+        aims = [s for s in self.agenda[: self.index] if isinstance(s, Aim)]
+        if not aims or self.recoveries >= _RECOVERIES:
+            return False
+        self.recoveries += 1
+        self.agenda[self.index : self.index] = [Retract(_BACK_OFF), aims[-1]]
+        self._step_started = None
+        return True
+
+    def _steer(self, step: Aim | Bend) -> bool:
+        """Drive the step's joint; True once it is done."""
+        physics = self.physics
+        j = step.joint
+        settled = abs(physics.motor_speed[j]) < _SETTLE_SPEED and physics.t - self._step_started > 0.3
+        timed_out = physics.t - self._step_started > _STEP_TIMEOUT
+        if not (settled or timed_out):
+            return False
+        if isinstance(step, Bend) or timed_out:
+            return True
+        # Settled: backlash, lag or a blocked body may have left the aim off; correct it.
+        error = self._aim_correction(step)
+        if abs(error) <= _AIM_TOLERANCE or self._corrections >= _CORRECTIONS:
+            return True
+        self._corrections += 1
+        self.targets[j] = self._clip(j, self.targets[j] + error)
+        self._step_started = physics.t
+        return False
+
+    def _aim_correction(self, step: Aim) -> float:
+        """How far to turn joint `step.joint` so that the tip's path passes through `step.at` (or
+        points along `step.heading`): rotating the distal body by delta about the joint axis moves
+        tip r and heading h to R r, R h; the line through them meets target T when R^-1 T lies on
+        the line r + lambda h."""
+        physics = self.physics
+        k = physics.joint_node[step.joint]
+        pivot, frame = physics.pos[k], physics.frames[k]
+        axis = frame[:, 2]
+        e1 = frame[:, 0] - (frame[:, 0] @ axis) * axis
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(axis, e1)
+
+        def planar(v: np.ndarray) -> np.ndarray:
+            return np.array([v @ e1, v @ e2])
+
+        heading = planar(physics.tip_heading())
+        heading /= max(np.linalg.norm(heading), 1e-9)
+        beta = np.arctan2(heading[1], heading[0])
+        if step.heading is not None:
+            wanted = planar(step.heading)
+            return _wrap(np.arctan2(wanted[1], wanted[0]) - beta)
+        target = planar(step.at - pivot)
+        tip = planar(physics.tip() - pivot)
+        rho = np.linalg.norm(target)
+        if rho < 1e-6:
+            return 0.0
+        offset = heading[0] * tip[1] - heading[1] * tip[0]  # signed distance of the tip's line from the pivot
+        alpha = np.arctan2(target[1], target[0])
+        return _wrap(alpha - beta - np.arcsin(np.clip(offset / rho, -1.0, 1.0)))
+
+    def _clip(self, j: int, angle: float) -> float:
+        limit = self.physics.model.joints[j].limit
+        return float(np.clip(angle, -limit, limit))
+
+    def _feed(self) -> float:
+        """Spool target while growing: the odometer plus the lead that feeds material as fast as the
+        tip can take it; nothing more while material is still waiting behind the tip."""
+        physics = self.physics
+        waiting = physics.payout / 2 - physics.slack - physics.length
+        speed = CRUISE * physics.tip_speed_limit()
+        return physics.odometer_length + max(0.0, speed / physics.config.spool_gain - max(waiting, 0.0))
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
