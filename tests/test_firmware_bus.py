@@ -112,8 +112,8 @@ def test_six_nodes_every_cycle_complete_and_never_two_drivers(host):
     cycles = after.cycles - before.cycles
     assert cycles > 250  # > 500 Hz
     assert after.complete_cycles - before.complete_cycles == cycles
-    # (reports of the next cycle overlap the end of this one: the window holds up to 6 more)
-    assert 6 * cycles <= after.reports_accepted - before.reports_accepted <= 6 * cycles + 6
+    # (cycles overlap: a window's edges may cut one cycle's reports)
+    assert abs(after.reports_accepted - before.reports_accepted - 6 * cycles) <= 6
     assert after.collisions == 0 and after.collided_bytes == 0 and after.max_drivers == 1
     snaps = host.messages(P.BusSnapshot, since)
     assert [s.cycle for s in snaps] == list(range(snaps[0].cycle, snaps[0].cycle + len(snaps)))  # none dropped
@@ -234,15 +234,17 @@ def test_lead_silence_stops_a_local_within_the_command_timeout(host):
     host.run_until(lambda: all(_driving(sim)), timeout=0.5)
 
 
-def test_byte_errors_on_both_pairs_never_accept_a_corrupted_report(host):
+@pytest.mark.parametrize("fault", ["corrupted", "dropped"])
+def test_byte_errors_on_both_pairs_never_accept_a_corrupted_report(host, fault):
     sim = host.sim
     for pair in ("forward", "return"):
-        sim.set_byte_error_rate(pair, 1e-3)
+        (sim.set_byte_error_rate if fault == "corrupted" else sim.set_drop_rate)(pair, 1e-3)
     before = sim.bus_stats()
     host.run(2.0, step=5e-3)
     after = sim.bus_stats()
     cycles = after.cycles - before.cycles
-    assert after.return_corrupted - before.return_corrupted > 100  # errors really happened
+    hit = getattr(after, f"return_{fault}") - getattr(before, f"return_{fault}")
+    assert hit > 100  # errors really happened
     assert after.corrupted_reports_accepted == 0
     assert (after.complete_cycles - before.complete_cycles) / cycles >= 0.95
     assert all_present(host)

@@ -79,6 +79,34 @@ size_t SimUart::write(const uint8_t* data, size_t length) {
   return n;
 }
 
+bool SimUart::receive(uint8_t byte, uint64_t now_ns) {
+  constexpr size_t kWatermark = 2;
+  if (fifo_count < sizeof fifo) fifo[fifo_count++] = byte;  // a full FIFO drops it (an overrun)
+  if (fifo_count < kWatermark) {
+    fifo_flush_ns = now_ns + byte_ns(baud);
+    return false;
+  }
+  for (size_t i = 0; i < fifo_count; ++i) rx.push(fifo[i]);
+  fifo_count = 0;
+  fifo_flush_ns = kNever;
+  return true;
+}
+
+bool SimUart::flush_fifo_if_idle(uint64_t now_ns) {
+  if (fifo_count == 0 || fifo_flush_ns > now_ns) return false;
+  for (size_t i = 0; i < fifo_count; ++i) rx.push(fifo[i]);
+  fifo_count = 0;
+  fifo_flush_ns = kNever;
+  return true;
+}
+
+void SimUart::clear() {
+  rx.clear();
+  tx.clear();
+  fifo_count = 0;
+  fifo_flush_ns = kNever;
+}
+
 size_t SimHostLink::write(const uint8_t* data, size_t length) {
   size_t n = 0;
   while (n < length && to_host.push(data[n])) ++n;
@@ -200,8 +228,7 @@ void SimBus::boot(Unit& u) {
 
 void SimBus::reset(Unit& u, proto::ResetCause cause) {
   u.node.reset();
-  u.uart.rx.clear();
-  u.uart.tx.clear();
+  u.uart.clear();
   u.uart.baud = node::kDefaultBaud;
   u.tx.on_wire = false;  // a byte cut off mid-frame simply never arrives
   u.tx.next_start_ns = kNever;
@@ -284,8 +311,7 @@ void SimBus::finish_forward_byte() {
       b = garble(b);
       ++stats_.forward_corrupted;
     }
-    u.uart.rx.push(b);  // a full RX ring drops the byte, as a UART overrun would
-    u.pending = true;
+    if (u.uart.receive(b, now_ns_)) u.pending = true;
   }
   if (!lead_uart_.tx.empty()) forward_.next_start_ns = now_ns_;
 }
@@ -305,8 +331,7 @@ void SimBus::finish_return_byte(Unit& u) {
       b = garble(b);
       ++stats_.return_corrupted;
     }
-    lead_uart_.rx.push(b);
-    lead_pending_ = true;
+    if (lead_uart_.receive(b, now_ns_)) lead_pending_ = true;
   }
   if (!u.uart.tx.empty()) {
     u.tx.next_start_ns = now_ns_;
@@ -359,11 +384,13 @@ uint64_t SimBus::next_event_ns() const {
   auto consider = [&t](uint64_t v) { t = std::min(t, v); };
   consider(forward_.on_wire ? forward_.end_ns : forward_.next_start_ns);
   consider(lead_pending_ ? now_ns_ : lead_due_ns_);
+  consider(lead_uart_.fifo_flush_ns);
   bool plant = false;
   for (const auto& up : units_) {
     const Unit& u = *up;
     if (!u.powered) continue;
     consider(u.tx.on_wire ? u.tx.end_ns : u.tx.next_start_ns);
+    consider(u.uart.fifo_flush_ns);
     consider(u.boot_at_ns);
     if (!u.node.has_value()) continue;
     consider(u.ctx.last_kick_ns + config_.watchdog_ns);
@@ -402,6 +429,9 @@ void SimBus::run_events() {
     if (u.node.has_value() && u.ctx.last_kick_ns + config_.watchdog_ns <= now_ns_)
       reset(u, proto::ResetCause::kWatchdog);
   }
+  if (lead_uart_.flush_fifo_if_idle(now_ns_)) lead_pending_ = true;
+  for (auto& up : units_)
+    if (up->uart.flush_fifo_if_idle(now_ns_)) up->pending = true;
   if (next_plant_ns_ <= now_ns_) {
     for (auto& up : units_)
       if (up->powered && up->plant.enabled) step_plant(*up, kPlantStepS);

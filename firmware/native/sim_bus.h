@@ -96,12 +96,22 @@ class SimUart final : public node::ByteLink {
   size_t write(const uint8_t* data, size_t length) override;
   void set_baud(uint32_t b) override { baud = b; }
 
+  // A byte off the wire: into the 4-byte hardware FIFO, which the Teensy core's ISR empties into the
+  // ring (rx) once it holds 2 bytes (its RX watermark) or the line has been idle for one character.
+  // Returns true when bytes became readable.
+  bool receive(uint8_t byte, uint64_t now_ns);
+  bool flush_fifo_if_idle(uint64_t now_ns);
+  void clear();
+
   PollContext& ctx_;
   Unit* owner_;  // nullptr: the lead's UART
   ByteQueue rx;
   ByteQueue tx;
   uint32_t baud = node::kDefaultBaud;
   uint64_t last_write_ns = 0;  // when the firmware last queued bytes (a transmission starts after it)
+  uint8_t fifo[4] = {};
+  size_t fifo_count = 0;
+  uint64_t fifo_flush_ns = UINT64_MAX;  // the idle-line interrupt (kNever when the FIFO is empty)
 };
 
 // The USB serial between the lead and the host: two byte queues, no timing.

@@ -65,11 +65,17 @@ def build_native(
         out.mkdir(parents=True, exist_ok=True)
         with open(out / ".build.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
-            _run(["cmake", "-S", str(NATIVE_DIR), "-B", str(out), "-DCMAKE_BUILD_TYPE=Release",
-                  f"-DPANOVINE_PROTOCOL_INCLUDE={include}"], "configuring")
+            if not _configured_for(out, include):  # (cmake --build re-runs cmake itself when CMakeLists change)
+                _run(["cmake", "-S", str(NATIVE_DIR), "-B", str(out), "-DCMAKE_BUILD_TYPE=Release",
+                      f"-DPANOVINE_PROTOCOL_INCLUDE={include}"], "configuring")
             _run(["cmake", "--build", str(out), "--parallel", "2", "--target", *targets], "building")
         _built[key] = out
         return out
+
+
+def _configured_for(build_dir: Path, include: Path) -> bool:
+    cache = build_dir / "CMakeCache.txt"
+    return cache.is_file() and f"PANOVINE_PROTOCOL_INCLUDE:PATH={include}\n" in cache.read_text(errors="replace")
 
 
 def _run(cmd: list[str], what: str) -> None:

@@ -73,7 +73,8 @@ uint16_t LeadNode::lead_status() const {
   uint16_t s = 0;
   if (host_timed_out_) s |= LeadStatus::kHostTimeout;
   if (estop_) s |= LeadStatus::kEstop;
-  if (node_schema_mismatch_) s |= LeadStatus::kNodeSchemaMismatch;
+  for (const NodeEntry& e : nodes_)
+    if (e.presence == Presence::kForeign) s |= LeadStatus::kNodeSchemaMismatch;
   if (!configured_) s |= LeadStatus::kConfigDefault;
   return s;
 }
@@ -198,6 +199,17 @@ void LeadNode::handle_set_config(const proto::SetConfig& msg, uint8_t sequence) 
   }
   next_cycle_us_ = now;
   next_stats_us_ = now + static_cast<uint32_t>(msg.stats_period_ms) * 1000u;
+  for (uint8_t node = proto::address::kLocalFirst; node <= proto::address::kLocalLast; ++node) {
+    if (enabled(node)) continue;
+    NodeEntry& e = nodes_[node - 1];  // not polled any more: not present; probed afresh if enabled again
+    if (e.ack_pending) send_ack(proto::SetNodeConfig::kType, e.ack_sequence, AckResult::kUnknownNode);
+    e.ack_pending = false;
+    e.presence = Presence::kUnknown;
+    e.probed = false;
+    e.config_pending = false;
+    e.snapshot.present = false;
+    e.info.present = false;
+  }
   if (msg.node_command_timeout_ms != old.node_command_timeout_ms) {
     for (NodeEntry& e : nodes_) {
       if (e.presence != Presence::kActive || e.config_pending ||
@@ -417,16 +429,16 @@ void LeadNode::plan_cycle(uint32_t now) {
     if (!enabled(node)) continue;
     NodeEntry& e = nodes_[node - 1];
     if (e.config_pending) {
-      insert_slot(slot_count_, Slot{SlotKind::kConfig, e.pending.address, node, 1, cycle, false, 0, false, 0});
+      insert_slot(slot_count_, Slot{SlotKind::kConfig, e.pending.address, node, 1, cycle, false, 0, false, 0, 0});
     } else if (e.presence == Presence::kActive) {
-      insert_slot(slot_count_, Slot{SlotKind::kReport, node, node, 1, cycle, false, 0, false, 0});
+      insert_slot(slot_count_, Slot{SlotKind::kReport, node, node, 1, cycle, false, 0, false, 0, 0});
       expected_mask_[idx] = static_cast<uint8_t>(expected_mask_[idx] | (1u << (node - 1)));
     } else if (!probed && (!e.probed || time_reached(now, e.last_probe_us + reprobe_us))) {
       probed = true;  // one probe per cycle: a dead bus segment costs at most one slot timeout each cycle
       e.probed = true;
       e.last_probe_us = now;
       probe_cursor_ = node;
-      insert_slot(slot_count_, Slot{SlotKind::kProbe, node, node, 1, cycle, false, 0, false, 0});
+      insert_slot(slot_count_, Slot{SlotKind::kProbe, node, node, 1, cycle, false, 0, false, 0, 0});
     }
   }
   // Slots went in round-robin order; polling order must be by address, so sort the new ones.
@@ -521,22 +533,25 @@ void LeadNode::pump_bus(uint32_t now) {
 
 void LeadNode::on_bus_byte(uint8_t byte, uint32_t now) {
   if (issued_ == 0) return;  // nobody holds the return pair: noise (or a node stuck driving it)
-  if (issued_ == 2 && time_reached(now, slots_[1].grant_end_us)) {
-    finish_front(Outcome::kTruncated, now);  // the front's delimiter was lost; this is the next reply
-  }
   Slot& s = slots_[0];
   if (!s.first_byte) {
     if (!time_reached(now, s.grant_end_us)) return;  // before the grant ended: not an answer to it
     s.first_byte = true;
     s.first_byte_us = now;
+    s.bytes = 0;
     bus_decoder_.reset();
     // The node sends its whole frame whatever we decode: a byte garbled into 0x00 ends our frame early,
     // not its transmission. Nobody else is granted before this predicted end.
     const uint32_t end = now + bytes_us(reply_bytes(s) - 1);
     if (static_cast<int32_t>(end - return_quiet_us_) > 0) return_quiet_us_ = end;
   }
+  ++s.bytes;
   if (!bus_decoder_.push(byte)) {
-    if (byte == 0) finish_front(Outcome::kBadFrame, now);
+    if (byte == 0) {
+      finish_front(Outcome::kBadFrame, now);
+    } else if (s.bytes >= reply_bytes(s)) {
+      finish_front(Outcome::kTruncated, now);  // a whole reply's worth and no delimiter: it was lost
+    }
     return;
   }
   const proto::Header& h = bus_decoder_.header();
@@ -601,7 +616,7 @@ void LeadNode::report_failed(const Slot& slot, bool timed_out) {
   if (slot.attempt < kAttemptsPerReport) {
     // Retry right after whatever is already granted; the cycle is complete only when it is done.
     insert_slot(issued_, Slot{SlotKind::kRetry, slot.node, slot.entry, static_cast<uint8_t>(slot.attempt + 1),
-                              slot.cycle, true, 0, false, 0});
+                              slot.cycle, true, 0, false, 0, 0});
   }
 }
 
@@ -670,7 +685,6 @@ bool LeadNode::accept_pong(const Slot& slot, const proto::Pong& pong, uint32_t n
   if (pong.schema_hash != proto::kSchemaHash) {
     if (e.presence != Presence::kForeign) log(LogLevel::kError, slot.node, "node runs another packet spec: not polled");
     e.presence = Presence::kForeign;
-    node_schema_mismatch_ = true;
     e.snapshot.present = false;
     return true;
   }

@@ -94,6 +94,7 @@ class LeadNode {
     uint32_t grant_end_us;
     bool first_byte;
     uint32_t first_byte_us;
+    size_t bytes;  // reply bytes received so far
   };
 
   struct NodeEntry {
@@ -183,7 +184,6 @@ class LeadNode {
   bool estop_ = false;
   bool host_timed_out_ = true;  // nothing commanded yet: motors stay stopped
   uint32_t last_host_command_us_ = 0;
-  bool node_schema_mismatch_ = false;
 
   uint16_t pressure_setpoint_mv_ = 0;
   uint16_t pressure_feedback_mv_ = 0;
