@@ -266,23 +266,27 @@ class _Calibration:
         return math.degrees(joint.encoder_to_angle(sign * ticks))
 
 
+def cycle_rate(first: TimedSnapshot, last: TimedSnapshot) -> float:
+    """Bus cycles per second of the lead's own clock: true however the host link buffers or bursts."""
+    span = last.lead_time - first.lead_time
+    return (last.snapshot.cycle - first.snapshot.cycle) / span if span > 0 else 0.0
+
+
 class _RateMeter:
-    """Snapshots per second over the last `window` seconds."""
+    """Bus cycle rate over the last `window` seconds of lead time."""
 
     def __init__(self, window: float = 1.0):
         self.window = window
-        self._times: collections.deque[float] = collections.deque()
+        self._items: collections.deque[TimedSnapshot] = collections.deque()
 
-    def add(self, t: float) -> None:
-        self._times.append(t)
-        while self._times[0] < t - self.window:
-            self._times.popleft()
+    def add(self, item: TimedSnapshot) -> None:
+        self._items.append(item)
+        while self._items[0].lead_time < item.lead_time - self.window:
+            self._items.popleft()
 
     @property
     def rate(self) -> float:
-        if len(self._times) < 2:
-            return 0.0
-        return (len(self._times) - 1) / max(self._times[-1] - self._times[0], 1e-9)
+        return cycle_rate(self._items[0], self._items[-1])
 
 
 def _monitor_state(bus: BusClient, item: TimedSnapshot, calibration: _Calibration, rate: float) -> dict:
@@ -336,13 +340,13 @@ def run_monitor(args: argparse.Namespace) -> int:
     with _bus(args, config=config) as bus:
         item = _first_snapshot(bus, 1.0)
         meter = _RateMeter()
-        meter.add(item.host_time)
+        meter.add(item)
         end = math.inf if args.duration is None else time.monotonic() + args.duration
 
         def update() -> dict:
             nonlocal item
             for item in bus.drain_snapshots():
-                meter.add(item.host_time)
+                meter.add(item)
             return _monitor_state(bus, item, calibration, meter.rate)
 
         try:
@@ -465,7 +469,8 @@ def run_stats(args: argparse.Namespace) -> int:
         "port": args.port,
         "duration_s": span,
         "snapshots": len(items),
-        "cycle_rate_hz": (len(items) - 1) / span if span > 0 else 0.0,
+        "cycle_rate_hz": cycle_rate(items[0], items[-1]),
+        "snapshots_per_s_received": (len(items) - 1) / span if span > 0 else 0.0,
         "snapshots_lost": (cycles[-1] - cycles[0] + 1) - len(items),  # cycle numbers never seen on the host
         "snapshots_dropped_by_host": dropped,
         "lead": lead,
@@ -479,9 +484,9 @@ def run_stats(args: argparse.Namespace) -> int:
 def _stats_text(data: dict) -> str:
     lead = data["lead"]
     lines = [
-        f"{data['port']}: {data['cycle_rate_hz']:.1f} cycles/s over {data['duration_s']:.2f} s "
-        f"({data['snapshots']} snapshots, {data['snapshots_lost']} lost on the link, "
-        f"{data['snapshots_dropped_by_host']} dropped by this host)",
+        f"{data['port']}: {data['cycle_rate_hz']:.1f} bus cycles/s (lead clock); {data['snapshots']} snapshots in "
+        f"{data['duration_s']:.2f} s ({data['snapshots_per_s_received']:.1f}/s), {data['snapshots_lost']} lost on the "
+        f"link, {data['snapshots_dropped_by_host']} dropped by this host",
         "lead over the window: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in lead.items()),
         "",
         f"{'node':>4} {'present':>8} {'seen':>5} | {'reports':>7} {'timeouts':>8} {'crc':>4} {'framing':>7} {'gaps':>5} "

@@ -208,6 +208,9 @@ class BusClient:
         except BaseException:
             self.link.close()
             raise
+        with self._cond:  # what arrived before the reply was sent before the HELLO: stale
+            self._snapshots.clear()
+            self._dropped = 0
         self._service = threading.Thread(target=self._service_loop, name=f"bus-client {self.port}", daemon=True)
         self._service.start()
         return self.hello

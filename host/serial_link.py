@@ -60,7 +60,9 @@ StateCallback = Callable[[bool], None]  # True: (re)connected, False: connection
 def open_port(port: str, baudrate: int = DEFAULT_BAUDRATE) -> serial.Serial:
     """Open a serial port for the protocol, or raise LinkError with what went wrong."""
     try:
-        return serial.Serial(port, baudrate, timeout=READ_TIMEOUT_S, write_timeout=WRITE_TIMEOUT_S, exclusive=True)
+        ser = serial.Serial(port, baudrate, timeout=READ_TIMEOUT_S, write_timeout=WRITE_TIMEOUT_S, exclusive=True)
+        ser.reset_input_buffer()  # bytes queued while nobody had the port open are stale
+        return ser
     except serial.SerialException as err:
         text = str(err)
         if "No such file" in text:

@@ -181,12 +181,14 @@ def test_stats_on_request(pty):
 
 def test_a_slow_consumer_loses_the_oldest_snapshots_and_is_told(pty):
     with FakeLead(pty, snapshot_rate=500) as lead, client(pty, queue_size=16) as bus:
-        wait_until(lambda: bus.snapshot_count >= 40, 3, "40 snapshots")
+        start = bus.next_snapshot(timeout=1).snapshot.cycle
+        dropped_before = bus.dropped_snapshots
+        wait_until(lambda: bus.latest.snapshot.cycle >= start + 40, 3, "40 more snapshots")
         queued = bus.drain_snapshots()
         assert len(queued) == 16
         cycles = [q.snapshot.cycle for q in queued]
         assert cycles == list(range(cycles[0], cycles[0] + 16))  # the newest, in order
-        assert bus.dropped_snapshots == cycles[0] - 1  # everything older was dropped and counted
+        assert bus.dropped_snapshots - dropped_before == cycles[0] - (start + 1)  # every older one, counted
         assert bus.latest.snapshot.cycle >= cycles[-1]
         item = bus.next_snapshot(timeout=1)
         assert item.snapshot.cycle > cycles[-1]
@@ -195,6 +197,19 @@ def test_a_slow_consumer_loses_the_oldest_snapshots_and_is_told(pty):
         bus.drain_snapshots()
         with pytest.raises(BusTimeout, match="no BUS_SNAPSHOT"):
             bus.next_snapshot(timeout=0.1)
+
+
+def test_snapshots_queued_before_the_handshake_are_discarded_as_stale(pty):
+    stale = [wire.encode(wire.BusSnapshot(cycle=50_000 + c)) for c in range(16)]  # fits the pty buffer
+
+    def behind_a_backlog(hello):  # the reply comes after snapshots the lead queued while nobody listened
+        reply = wire.HelloReply(schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION, nonce=hello.nonce)
+        return b"".join(stale[8:]) + wire.encode(reply)
+
+    pty.write(b"".join(stale[:8]))  # waiting in the port before anybody opened it
+    with FakeLead(pty, hello_frame=behind_a_backlog, snapshot_rate=300), client(pty) as bus:
+        assert bus.next_snapshot(timeout=1).snapshot.cycle < 50_000
+        assert bus.dropped_snapshots == 0
 
 
 def test_lead_clock_unwraps_across_the_32_bit_wrap():
