@@ -100,3 +100,28 @@ def test_refuses_to_replace_a_regular_file(tmp_path):
     assert proc.returncode == 1
     assert "not a symlink" in proc.stderr
     assert taken.read_text() == "not a pty"
+
+
+def test_a_late_client_is_not_buried_in_stale_snapshots(tmp_path):
+    from panovine.firmware import PtyLink, SimBus
+
+    with SimBus(nodes=6) as sim, PtyLink(sim, tmp_path / "lead") as link:
+        for _ in range(200):  # 2 s of snapshots (about 250 kB) with nobody reading
+            sim.advance(0.01)
+            link.pump()
+        with serial.Serial(str(tmp_path / "lead"), timeout=0) as port:
+            port.write(P.encode(P.Hello(nonce=77)))
+            decoder, stale_bytes, reply = P.FrameDecoder(), 0, None
+            for _ in range(2000):
+                sim.advance(1e-4)
+                link.pump()
+                data = port.read(65536)
+                for packet in decoder.feed(data):
+                    if isinstance(packet.message, P.HelloReply):
+                        reply = packet.message
+                if reply is not None:
+                    break
+                stale_bytes += len(data)
+    assert reply is not None and reply.nonce == 77
+    assert stale_bytes < 64 * 1024  # what a real lead's USB buffer would hold, not seconds of backlog
+    assert link.bytes_dropped > 100_000

@@ -13,9 +13,10 @@ from typing import Callable
 
 from .native import SimBus
 
-# Lead -> host bytes kept while the terminal is full (no client reading); older ones are dropped, like the
-# lead drops frames when its USB buffer is full.
-MAX_PENDING_TO_HOST = 1 << 20
+# Lead -> host bytes kept while the terminal is full (no client reading); older ones are dropped, as the
+# lead drops frames when its USB buffer is full. Small, like that buffer: a client that connects late must
+# not wade through seconds of stale snapshots before the answer to its HELLO.
+MAX_PENDING_TO_HOST = 16 << 10
 
 
 class PtyLink:
