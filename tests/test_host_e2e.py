@@ -37,6 +37,7 @@ from panovine.firmware.pty_link import PtyLink, run
 
 REPO = Path(__file__).resolve().parent.parent
 HOST_TIMEOUT_S = 0.25  # the lead's default host_timeout_ms
+PATIENT = ("--timeout", "5")  # HELLO timeout for a simulator sharing two loaded cores with the suite
 pytestmark = pytest.mark.skipif(shutil.which("cmake") is None, reason="the native firmware build needs cmake")
 
 
@@ -69,7 +70,7 @@ def sim_port(tmp_path_factory):
 
 
 def test_scan_finds_six_nodes(capsys, sim_port):
-    code, data, _ = bus(capsys, "scan", "--port", sim_port, "--json")
+    code, data, _ = bus(capsys, "scan", "--port", sim_port, *PATIENT, "--json")
     assert code == 0
     assert [n["address"] for n in data["nodes"]] == [1, 2, 3, 4, 5, 6]
     assert all(n["present"] and n["firmware"] and n["reset_cause"] == "power_on" for n in data["nodes"])
@@ -79,7 +80,7 @@ def test_scan_finds_six_nodes(capsys, sim_port):
 @pytest.mark.parametrize("node, motor", [(2, 0), (5, 1)])
 def test_jog_moves_the_motor_in_the_commanded_direction(capsys, sim_port, node, motor):
     for duty in (0.4, -0.4):
-        code, data, _ = bus(capsys, "jog", "--port", sim_port, "--node", str(node), "--motor", str(motor),
+        code, data, _ = bus(capsys, "jog", "--port", sim_port, *PATIENT, "--node", str(node), "--motor", str(motor),
                             "--duty", str(duty), "--ms", "150", "--json")
         assert code == 0
         assert data["change"] * duty > 0 and abs(data["change"]) > 500
@@ -102,7 +103,7 @@ def test_position_mode_reaches_joint_angle_targets_through_the_calibration(sim_p
 
 def test_capture_then_decode_reproduces_the_frames(capsys, sim_port, tmp_path):
     path = tmp_path / "sim.pvcap"
-    code, live, _ = bus(capsys, "capture", "--port", sim_port, str(path), "--duration", "0.5", "--json")
+    code, live, _ = bus(capsys, "capture", "--port", sim_port, *PATIENT, str(path), "--duration", "0.5", "--json")
     assert code == 0 and live["frames_bad"] <= 1  # at most the frame the capture started inside
     capture = decode_capture(path)
     rx = [f for f in capture.frames if f.direction == RX and f.ok]
@@ -119,12 +120,12 @@ def test_capture_then_decode_reproduces_the_frames(capsys, sim_port, tmp_path):
 
 
 def test_monitor_and_stats_show_every_node(capsys, sim_port):
-    code, data, _ = bus(capsys, "stats", "--port", sim_port, "--duration", "0.5", "--json")
+    code, data, _ = bus(capsys, "stats", "--port", sim_port, *PATIENT, "--duration", "0.5", "--json")
     assert code == 0
     assert all(n["present"] and n["present_fraction"] == 1 for n in data["nodes"])
     assert data["cycle_rate_hz"] > 250 and data["snapshots_lost"] == 0
     assert all(n["lead"]["reports_ok"] > 100 and n["lead"]["timeouts"] == 0 for n in data["nodes"])
-    code, text, _ = bus(capsys, "monitor", "--port", sim_port, "--duration", "0.3")
+    code, text, _ = bus(capsys, "monitor", "--port", sim_port, *PATIENT, "--duration", "0.3")
     assert code == 0 and "cycles/s" in text and text.count("missing") == 0
 
 
@@ -183,23 +184,23 @@ def test_a_killed_node_is_missing_in_stats_within_a_second_and_back_after_restar
         killed = time.monotonic()
         gone = client.wait_for_snapshot(lambda item: not item.present()[2], 1.0)
         assert gone.host_time - killed < 1.0 and all(gone.present()[k] for k in (0, 1, 3, 4, 5))
-    code, data, _ = bus(capsys, "stats", "--port", inprocess.path, "--duration", "0.3", "--json")
+    code, data, _ = bus(capsys, "stats", "--port", inprocess.path, *PATIENT, "--duration", "0.3", "--json")
     assert code == 0
     assert [n["present"] for n in data["nodes"]] == [True, True, False, True, True, True]
     assert data["nodes"][2]["present_fraction"] == 0 and data["cycle_rate_hz"] > 250  # the others keep their rate
     inprocess.call(lambda sim: sim.set_power(3, True))
-    code, data, _ = bus(capsys, "stats", "--port", inprocess.path, "--duration", "1.5", "--json")
+    code, data, _ = bus(capsys, "stats", "--port", inprocess.path, *PATIENT, "--duration", "1.5", "--json")
     assert code == 0 and data["nodes"][2]["present"] and data["nodes"][2]["lead"]["reports_ok"] > 0
 
 
 def test_set_address_moves_a_node_to_a_free_address(capsys, inprocess):
     inprocess.call(lambda sim: sim.set_power(6, False))  # address 6 becomes free
-    wait_until(lambda: not bus(capsys, "scan", "--port", inprocess.path, "--json")[1]["nodes"][5]["present"], 3,
+    wait_until(lambda: not bus(capsys, "scan", "--port", inprocess.path, *PATIENT, "--json")[1]["nodes"][5]["present"], 3,
                "node 6 to drop out")
-    code, text, err = bus(capsys, "set-address", "--port", inprocess.path, "--node", "5", "--to", "6")
+    code, text, err = bus(capsys, "set-address", "--port", inprocess.path, *PATIENT, "--node", "5", "--to", "6")
     assert code == 0, err
     assert "node 5 now answers at address 6" in text
-    code, data, _ = bus(capsys, "scan", "--port", inprocess.path, "--json")
+    code, data, _ = bus(capsys, "scan", "--port", inprocess.path, *PATIENT, "--json")
     assert [n["present"] for n in data["nodes"]] == [True, True, True, True, False, True]
     assert inprocess.call(lambda sim: sim.node_info(5).address) == 6  # unit 5 keeps its number, not its address
 
@@ -209,7 +210,7 @@ def test_host_process_killed_stops_the_motors_within_the_host_timeout(inprocess)
 import time
 from panovine.host.bus_client import BusClient
 from panovine.host.joint_control import MotorCommand, MotorMode
-client = BusClient({inprocess.path!r}, keepalive_period=0.05)
+client = BusClient({inprocess.path!r}, keepalive_period=0.05, handshake_timeout=10)
 client.connect()
 client.send_motor_commands(
     [MotorCommand(n, 0, MotorMode.PWM_PULSE, duty=0.3, pulse_ms=30000) for n in range(1, 4)]
@@ -217,9 +218,10 @@ client.send_motor_commands(
 print("commanded", flush=True)
 time.sleep(60)
 """
-    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        assert child.stdout.readline().strip() == "commanded"
+        line = child.stdout.readline().strip()
+        assert line == "commanded", line + child.stdout.read() if child.poll() is not None else line
         commanded = inprocess.call(lambda sim: sim.now)
         wait_until(lambda: inprocess.call(lambda sim: sim.now) > commanded + 0.6, 5, "0.6 s of simulated time")
         now, stopped = inprocess.call(all_motors_stopped)
