@@ -227,7 +227,7 @@ void LocalNode::read_imu_when_quiet(uint32_t now) {
   // Quiet: not polled lately, or the next token (one interval after the last) is far enough away.
   bool quiet = time_reached(now, last_grant_us_ + kNotPolledUs);
   if (!quiet && grant_interval_us_ > 0)
-    quiet = time_reached(last_grant_us_ + grant_interval_us_, now + kI2cBudgetUs + settings_.max_reply_delay_us);
+    quiet = time_reached(last_grant_us_ + grant_interval_us_, now + kI2cBudgetUs + settings_.grant_margin_us);
   const bool overdue = time_reached(now, imu_.next_due_us() + kImuOverdueUs);
   if ((quiet || overdue) && imu_.poll(now)) rx_after_block_ = true;
 }

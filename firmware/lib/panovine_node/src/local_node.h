@@ -34,9 +34,10 @@ struct LocalSettings {
   uint8_t imu_address = Bno055::kDefaultAddress;
   Bno055::FusionMode imu_mode = Bno055::FusionMode::kNdof;
   uint32_t control_period_us = 500;  // 2 kHz encoder sampling and position loop
-  // A grant read later than this after it may have arrived is dropped, not answered: a late reply would
-  // collide with the next node's (the lead has moved on after its slot timeout). Keep it well under that.
-  uint32_t max_reply_delay_us = 50;
+  // Kept free before this node's next expected grant when it schedules a blocking call (IMU read, flash
+  // write). A grant that may have waited through a blocking call is dropped, not answered: the lead has
+  // moved on after its slot timeout and a late reply would collide with the next node's.
+  uint32_t grant_margin_us = 50;
 };
 
 class LocalNode {
