@@ -8,7 +8,7 @@ client). The ratio says what decoding and the BusClient cost on top of moving th
 Phases:
   client_500  BusClient at a 2000 us bus cycle (500 snapshots/s), real time
   raw_500     the bare reader on the same stream
-  client_max  BusClient with the bus as fast as the wire allows (cycle 0) at 2 Mbaud, real time
+  client_max  BusClient with the bus as fast as the wire allows (cycle 0) at the default 2 Mbaud, real time
   client_fast the simulator run with --fast (virtual time as fast as it computes): the host reads flat out;
               snapshots the host could not take are lost when the simulator's pty buffer overflows
 
