@@ -246,6 +246,7 @@ def test_byte_errors_on_both_pairs_never_accept_a_corrupted_report(host, fault):
     hit = getattr(after, f"return_{fault}") - getattr(before, f"return_{fault}")
     assert hit > 100  # errors really happened
     assert after.corrupted_reports_accepted == 0
+    assert after.collisions == 0 and after.max_drivers == 1  # a garbled reply never makes the lead grant early
     assert (after.complete_cycles - before.complete_cycles) / cycles >= 0.95
     assert all_present(host)
     assert not [log for log in host.messages(P.Log) if "lost" in log.text]

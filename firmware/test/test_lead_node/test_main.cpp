@@ -21,7 +21,8 @@ struct Rig {
   fakes::Pressure pressure;
   fakes::Watchdog watchdog;
   std::optional<LeadNode> lead;
-  std::set<uint8_t> alive;  // addresses that answer their grants
+  std::set<uint8_t> alive;    // addresses that answer their grants
+  std::set<uint8_t> foreign;  // ... with another packet spec's hash in their PONG
   uint32_t reply_delay_us = 20;
   uint8_t host_sequence = 0;
   uint8_t node_sequence[7] = {};
@@ -90,7 +91,7 @@ struct Rig {
           }
         } else if (f.header.type == proto::Ping::kType && alive.count(to)) {
           proto::Pong p;
-          p.schema_hash = proto::kSchemaHash;
+          p.schema_hash = foreign.count(to) ? proto::kSchemaHash ^ 0x1u : proto::kSchemaHash;
           p.config = node::default_node_config(to);
           replies.push_back({grant_end + reply_delay_us, frame(p, to), 0});
         }
@@ -339,6 +340,47 @@ TEST(pressure_setpoint_and_feedback_are_scaled) {
   CHECK(!snaps.empty());
   CHECK_EQ(snaps.back().pressure_setpoint_mv, 5000);
   CHECK_EQ(snaps.back().pressure_feedback_mv, 10000);
+}
+
+TEST(node_with_another_packet_spec_is_not_polled) {
+  Rig rig;
+  rig.alive = {1, 2};
+  rig.foreign = {2};
+  rig.run(30000);
+  for (const auto& f : rig.forward)
+    if (f.header.type == proto::Token::kType) CHECK_EQ(f.header.destination, 1);
+  CHECK(rig.lead->lead_status() & proto::LeadStatus::kNodeSchemaMismatch);
+  CHECK(!rig.lead->snapshot(2).present);
+  bool logged = false;
+  for (const auto& log : rig.host_messages<proto::Log>())
+    logged = logged || (log.node == 2 && log.level == proto::LogLevel::kError);
+  CHECK(logged);
+  proto::Hello hello;
+  rig.from_host(hello);
+  rig.run(100);
+  const auto replies = rig.host_messages<proto::HelloReply>();
+  CHECK(!replies.empty());
+  CHECK_EQ(replies.back().nodes[1].schema_hash, proto::kSchemaHash ^ 0x1u);
+  CHECK_EQ(replies.back().node_count, 1);
+}
+
+TEST(disabled_nodes_are_neither_polled_nor_present) {
+  Rig rig;
+  rig.alive = {1, 2, 3};
+  rig.run(20000);
+  CHECK(rig.lead->snapshot(3).present);
+  proto::SetConfig c = node::default_bus_config();
+  c.enabled_mask = 0x03;
+  rig.from_host(c);
+  rig.run(1000);
+  const size_t before = rig.forward.size();
+  rig.run(20000);
+  for (size_t i = before; i < rig.forward.size(); ++i) CHECK(rig.forward[i].header.destination != 3);
+  CHECK(!rig.lead->snapshot(3).present);
+  c.enabled_mask = 0x07;  // enabled again: probed, then polled
+  rig.from_host(c);
+  rig.run(20000);
+  CHECK(rig.lead->snapshot(3).present);
 }
 
 int main() { return unit::run_all(); }

@@ -716,6 +716,8 @@ void LeadNode::finish_ready_cycles(uint32_t now) {
 
 void LeadNode::finish_cycle(uint32_t cycle, uint32_t now) {
   const size_t idx = cycle & 1;
+  for (NodeEntry& e : nodes_)  // data older than half the clock's range: its age could no longer be told
+    if (e.have_data && now - e.data_us > 0x7FFFFFFFu) e.have_data = false;
   for (uint8_t node = proto::address::kLocalFirst; node <= proto::address::kLocalLast; ++node) {
     const uint8_t bit = static_cast<uint8_t>(1u << (node - 1));
     if (!(expected_mask_[idx] & bit)) continue;

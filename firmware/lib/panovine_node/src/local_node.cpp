@@ -55,6 +55,7 @@ void LocalNode::poll() {
     if (byte < 0) break;
     if (decoder_.push(static_cast<uint8_t>(byte))) handle_frame(now, may_reply);
   }
+  if (fresh_boot_ && now - boot_us_ >= kBootedFlagUs) fresh_boot_ = false;  // (not again after the clock wraps)
   if (time_reached(now, next_control_us_)) control_step(now);
   check_command_timeout(now);
   hunt_baud(now);
@@ -253,7 +254,7 @@ uint16_t LocalNode::status() const {
   if (imu_.fault()) s |= NodeStatus::kImuFault;
   if (motors_[0].stalled()) s |= NodeStatus::kMotor0Stall;
   if (motors_[1].stalled()) s |= NodeStatus::kMotor1Stall;
-  if (now - boot_us_ < kBootedFlagUs) s |= NodeStatus::kBooted;
+  if (fresh_boot_ && now - boot_us_ < kBootedFlagUs) s |= NodeStatus::kBooted;
   if (!config_stored_) s |= NodeStatus::kDefaultAddress;
   if (motors_[0].on_target()) s |= NodeStatus::kMotor0OnTarget;
   if (motors_[1].on_target()) s |= NodeStatus::kMotor1OnTarget;

@@ -98,6 +98,7 @@ class LocalNode {
   PositionLoopConfig loop_{};
 
   uint32_t boot_us_ = 0;
+  bool fresh_boot_ = true;
   uint32_t next_control_us_ = 0;
   uint32_t last_command_us_ = 0;
   bool had_command_ = false;
