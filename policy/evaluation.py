@@ -43,14 +43,14 @@ class PolicyController:
         self.period = runner.period
         self._tick = 0
 
-    def reset(self) -> None:
-        self.runner.reset()
+    def reset(self, robot) -> None:
+        self.runner.reset(clock=robot.now)
         self._tick = 0
 
     def tick(self, obs: Observation, now: float) -> ActionChunk | None:
         predict = self._tick % self.execute_steps == 0
         self._tick += 1
-        return self.runner.step(obs, now=now, predict=predict)
+        return self.runner.step(obs, predict=predict)
 
     @property
     def latencies_ms(self) -> list[float]:
@@ -84,7 +84,7 @@ class ReplayController:
         actions = store.lowdim("action")[info.start : info.end]
         return cls(actions, store.meta.control_hz, frame_stride / store.meta.control_hz)
 
-    def reset(self) -> None:
+    def reset(self, robot) -> None:
         self._started = False
 
     def tick(self, obs: Observation | None, now: float) -> ActionChunk | None:
@@ -168,7 +168,7 @@ class _Video:
 
 def rollout(robot, controller, control_hz: float, video: Path | None = None) -> Rollout:
     """Run one episode on `robot` (a SimRobot) until the task judges it; returns the outcome."""
-    controller.reset()
+    controller.reset(robot)
     first_latency = len(controller.latencies_ms)
     recorder = _Video(video, 1.0 / controller.period) if video is not None else None
     observe = controller.observes or recorder is not None

@@ -5,15 +5,16 @@ Call `step(obs)` once per policy tick (1 / policy_hz = frame_stride / control_hz
 embeddings are cached, so a step costs one encoder pass per camera (19), not T_o x 19. At the first
 step the history is padded with that observation, as training pads episode starts. The prediction is
 made relative to the latest proprioception and turned back into absolute targets; it comes back as a
-timestamped `ActionChunk` (action k at obs.t + k / policy_hz) from which actions whose time has passed
-(`now`, e.g. after a slow inference) are dropped. The latency of every predicting step is kept in
-`latencies_ms`.
+timestamped `ActionChunk` (action k at obs.t + k / policy_hz). Given the robot's clock
+(`reset(clock=robot.now)`), actions whose time has passed when the prediction is ready (a slow
+inference on hardware) are dropped. The latency of every predicting step is kept in `latencies_ms`.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,8 +77,10 @@ class PolicyRunner:
         policy, info = load_policy(path, device, use_ema)
         return cls(policy, info, device, **kwargs)
 
-    def reset(self) -> None:
-        """Forget the history (a new episode); the noise sequence restarts from the seed."""
+    def reset(self, clock: Callable[[], float] | None = None) -> None:
+        """Start an episode: forget the history, restart the noise sequence from the seed, and read
+        staleness against `clock` (the robot's `now`; None keeps every action)."""
+        self.clock = clock
         self._history: deque[_HistoryEntry] = deque(maxlen=self.policy.obs_history)
         self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
 
@@ -86,9 +89,9 @@ class PolicyRunner:
         return self.policy.encode_frames(frames)
 
     @torch.no_grad()
-    def step(self, obs: Observation, now: float | None = None, predict: bool = True) -> ActionChunk | None:
+    def step(self, obs: Observation, predict: bool = True) -> ActionChunk | None:
         """Add `obs` to the history and (unless `predict` is False: a tick that keeps executing an
-        earlier chunk) predict the next chunk; with `now`, actions already due are dropped. Call on
+        earlier chunk) predict the next chunk, without the actions already due by the clock. Call on
         every policy tick, predicting or not, so the history is spaced as in training."""
         started = time.perf_counter()
         if obs.frames.shape[0] <= max(self.cameras):
@@ -119,4 +122,4 @@ class PolicyRunner:
         )[0].cpu().numpy()
         chunk = ActionChunk(entry.t + self.period * np.arange(len(actions)), actions)
         self.latencies_ms.append(1e3 * (time.perf_counter() - started))
-        return chunk if now is None else chunk.pending(now)
+        return chunk if self.clock is None else chunk.pending(self.clock())

@@ -89,9 +89,11 @@ def test_stale_actions_are_dropped(setup):
     store, _, policy, info = setup
     runner = PolicyRunner(policy, info)
     obs = observation(store, 9)
-    chunk = runner.step(obs, now=obs.t + 0.45)  # inference took 0.45 s of robot time
+    runner.reset(clock=lambda: obs.t + 0.45)  # inference took 0.45 s of robot time
+    chunk = runner.step(obs)
     assert len(chunk) == 8 - 3 and chunk.times[0] == pytest.approx(obs.t + 0.6)
-    assert len(runner.step(obs, now=obs.t)) == 8  # an action due now is kept
+    runner.reset(clock=lambda: obs.t)
+    assert len(runner.step(obs)) == 8  # an action due now is kept
 
 
 def test_action_chunk_interpolates_and_holds():
