@@ -260,12 +260,12 @@ TEST(pulse_time_counts_down_in_repeated_commands) {
   rig.alive = {1};
   rig.run(10000);
   rig.from_host(rig.pulses(3000, 100));
-  rig.run(200);
+  rig.run(1000);  // a cycle or two (each also re-probes one of the five missing nodes)
   const uint16_t first = rig.last_command_to(1).motors.motor[0].pulse_ms;
   rig.run(60000);
   const uint16_t later = rig.last_command_to(1).motors.motor[0].pulse_ms;
   CHECK(first >= 99 && first <= 100);
-  CHECK(later >= 39 && later <= 41);
+  CHECK(later >= 38 && later <= 40);
   rig.run(45000);
   CHECK(rig.last_command_to(1).motors.motor[0].mode == proto::MotorMode::kBrake);  // it has run out
 }

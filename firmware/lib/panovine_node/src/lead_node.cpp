@@ -418,31 +418,30 @@ void LeadNode::plan_cycle(uint32_t now) {
   expected_mask_[idx] = 0;
   reported_mask_[idx] = 0;
   cycle_start_us_[idx] = now;
-  bool probed = false;
-  // With nobody to poll the bus would be idle: probe every cycle instead of at the re-probe period.
-  bool anyone_active = false;
-  for (const NodeEntry& e : nodes_) anyone_active = anyone_active || e.presence == Presence::kActive;
-  const uint32_t reprobe_us = anyone_active ? static_cast<uint32_t>(config_.reprobe_period_ms) * 1000u : 0;
-  for (uint8_t n = 0; n < proto::kNumLocals; ++n) {
-    // Round robin from after the last probed node, so each missing node gets its turn.
-    const uint8_t node = static_cast<uint8_t>(1 + (probe_cursor_ + n) % proto::kNumLocals);
+  for (uint8_t node = proto::address::kLocalFirst; node <= proto::address::kLocalLast; ++node) {
     if (!enabled(node)) continue;
-    NodeEntry& e = nodes_[node - 1];
+    const NodeEntry& e = nodes_[node - 1];
     if (e.config_pending) {
       insert_slot(slot_count_, Slot{SlotKind::kConfig, e.pending.address, node, 1, cycle, false, 0, false, 0, 0});
     } else if (e.presence == Presence::kActive) {
       insert_slot(slot_count_, Slot{SlotKind::kReport, node, node, 1, cycle, false, 0, false, 0, 0});
       expected_mask_[idx] = static_cast<uint8_t>(expected_mask_[idx] | (1u << (node - 1)));
-    } else if (!probed && (!e.probed || time_reached(now, e.last_probe_us + reprobe_us))) {
-      probed = true;  // one probe per cycle: a dead bus segment costs at most one slot timeout each cycle
-      e.probed = true;
-      e.last_probe_us = now;
-      probe_cursor_ = node;
-      insert_slot(slot_count_, Slot{SlotKind::kProbe, node, node, 1, cycle, false, 0, false, 0, 0});
     }
   }
-  // Slots went in round-robin order; polling order must be by address, so sort the new ones.
-  sort_new_slots(slot_count_ - open_slots_[idx]);
+  // At most one probe per cycle, round robin over the missing nodes: a dead node costs at most one slot
+  // timeout per cycle. With nobody to poll the bus would be idle, so then probe every cycle.
+  const uint32_t reprobe_us = expected_mask_[idx] != 0 ? static_cast<uint32_t>(config_.reprobe_period_ms) * 1000u : 0;
+  for (uint8_t n = 1; n <= proto::kNumLocals; ++n) {
+    const uint8_t node = static_cast<uint8_t>(1 + (probe_cursor_ + n - 1) % proto::kNumLocals);
+    NodeEntry& e = nodes_[node - 1];
+    if (!enabled(node) || e.presence == Presence::kActive || e.config_pending) continue;
+    if (e.probed && !time_reached(now, e.last_probe_us + reprobe_us)) continue;
+    e.probed = true;
+    e.last_probe_us = now;
+    probe_cursor_ = node;
+    insert_slot(slot_count_, Slot{SlotKind::kProbe, node, node, 1, cycle, false, 0, false, 0, 0});
+    break;
+  }
   ++planned_cycles_;
   if (config_.cycle_period_us > 0) {
     next_cycle_us_ += config_.cycle_period_us;
@@ -451,15 +450,6 @@ void LeadNode::plan_cycle(uint32_t now) {
     next_cycle_us_ = expected_mask_[idx] == 0 ? now + kIdleCyclePeriodUs : now;  // no reports: no rush
   }
   finish_ready_cycles(now);  // an empty cycle (nobody to poll or probe) ends at once
-}
-
-void LeadNode::sort_new_slots(size_t first) {
-  for (size_t i = first + 1; i < slot_count_; ++i)  // insertion sort of at most 6 slots, by address
-    for (size_t j = i; j > first && slots_[j - 1].entry > slots_[j].entry; --j) {
-      const Slot t = slots_[j];
-      slots_[j] = slots_[j - 1];
-      slots_[j - 1] = t;
-    }
 }
 
 bool LeadNode::slot_still_wanted(const Slot& slot) const {

@@ -62,7 +62,7 @@ class LeadNode {
   static constexpr uint8_t kConfigAttempts = 5;
   static constexpr uint32_t kPressureSamplePeriodUs = 1000;
   static constexpr uint32_t kIdleCyclePeriodUs = 1000;  // cycle rate when there is nobody to poll
-  static constexpr size_t kMaxSlots = 40;
+  static constexpr size_t kMaxSlots = 40;  // 2 live cycles x (6 nodes x 3 attempts + 1 probe) = 38
   static constexpr size_t kLogQueue = 8;
 
   LeadNode(const LeadHal& hal, const LeadSettings& settings, proto::ResetCause reset_cause,
@@ -156,7 +156,6 @@ class LeadNode {
   size_t grant_bytes(const Slot& slot) const;
   uint32_t grant_write_time(const Slot& next) const;
   void insert_slot(size_t index, const Slot& slot);
-  void sort_new_slots(size_t first);
   void pop_front();
   void attribute_decoder_errors(uint8_t node);
   bool enabled(uint8_t node) const { return (config_.enabled_mask >> (node - 1)) & 1u; }
@@ -198,7 +197,7 @@ class LeadNode {
   uint8_t expected_mask_[2] = {0, 0};
   uint8_t reported_mask_[2] = {0, 0};
   uint32_t cycle_start_us_[2] = {0, 0};
-  uint8_t probe_cursor_ = 0;  // the last node probed
+  uint8_t probe_cursor_ = 0;  // the last node probed (0: none yet)
   uint32_t next_cycle_us_ = 0;
   uint32_t forward_idle_us_ = 0;  // when the forward pair has sent everything written so far
   uint32_t return_quiet_us_ = 0;  // predicted end of the last reply on the return pair
