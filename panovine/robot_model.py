@@ -10,6 +10,7 @@ e.g. ``robot_model.yaml: cameras.mounts[3].facing: expected one of distal, proxi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -185,15 +186,28 @@ class RobotModel:
     def revealed_joints(self, deployed_length: float) -> np.ndarray:
         return self.joint_s <= deployed_length
 
+    @cached_property
+    def _shared_table(self) -> LookupTable | None:
+        """The table every joint uses, when they all use the same one (then one call serves all)."""
+        first = self.joint_tables[0]
+        same = all(t.x == first.x and t.y == first.y for t in self.joint_tables)
+        return first if same else None
+
     def joint_angles_from_ticks(self, ticks: np.ndarray) -> np.ndarray:
         """(12,) encoder ticks [j0a, j0b, ...] -> (6,) joint angles in rad, averaging both encoders
         (encoder b reads the negative of encoder a)."""
         ticks = np.asarray(ticks, dtype=float).reshape(len(self.joints), 2)
+        if self._shared_table is not None:
+            return (self._shared_table(ticks[:, 0]) + self._shared_table(-ticks[:, 1])) / 2
         return np.array([(table(a) + table(-b)) / 2 for table, (a, b) in zip(self.joint_tables, ticks)])
 
     def ticks_from_joint_angles(self, angles: np.ndarray) -> np.ndarray:
         """(6,) joint angles in rad -> (12,) int32 encoder ticks, through each joint's table inverse."""
-        a = np.array([table.inverse(q) for table, q in zip(self.joint_tables, np.asarray(angles, float))])
+        angles = np.asarray(angles, float)
+        if self._shared_table is not None:
+            a = np.asarray(self._shared_table.inverse(angles), float)
+        else:
+            a = np.array([table.inverse(q) for table, q in zip(self.joint_tables, angles)])
         return np.rint(np.stack([a, -a], axis=1).reshape(-1)).astype(np.int32)
 
     @classmethod

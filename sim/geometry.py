@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 SHAPE_KINDS = ("box", "cylinder", "sphere")
+_AXES = np.eye(3)
 
 
 def rotation_from_euler_deg(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -58,21 +59,33 @@ class ShapeSet:
                 rotation = np.stack([self.shapes[i].rotation for i in index])
                 center = np.stack([self.shapes[i].center for i in index])
                 size = np.stack([self.shapes[i].size for i in index])
-                self._groups.append((kind, index, rotation, center, size))
+                bound = np.linalg.norm(size, axis=1)  # radius of a sphere around the whole shape
+                self._groups.append((kind, index, rotation, center, size, bound))
 
     def __len__(self) -> int:
         return len(self.shapes)
 
-    def distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def distance(self, points: np.ndarray, cutoff: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For (N, 3) points: signed distance to the nearest shape (negative inside), the outward
-        unit normal there (N, 3), and that shape's index (N,) (-1 and +inf when the set is empty)."""
+        unit normal there (N, 3), and that shape's index (N,) (-1 and +inf when no shape is near).
+        With a `cutoff`, shapes farther than it from every point are skipped: distances beyond the
+        cutoff are then only known to be beyond it."""
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         n = points.shape[0]
         best = np.full(n, np.inf)
         normal = np.zeros((n, 3))
         normal[:, 2] = 1.0
         which = np.full(n, -1, dtype=int)
-        for kind, index, rotation, center, size in self._groups:
+        if n == 0:
+            return best, normal, which
+        low, high = points.min(axis=0), points.max(axis=0)
+        for kind, index, rotation, center, size, bound in self._groups:
+            if np.isfinite(cutoff):
+                gap = np.linalg.norm(np.maximum(np.maximum(low - center, center - high), 0.0), axis=1)
+                near = gap <= bound + cutoff
+                if not np.any(near):
+                    continue
+                index, rotation, center, size = index[near], rotation[near], center[near], size[near]
             local = np.einsum("nbj,bji->nbi", points[:, None, :] - center[None], rotation)
             d, n_local = _LOCAL_SDF[kind](local, size[None])
             k = np.argmin(d, axis=1)
@@ -102,9 +115,7 @@ def _box(local: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # Outside: towards the point from the nearest surface point. Inside: out through the nearest face.
     with np.errstate(invalid="ignore", divide="ignore"):
         normal_out = sign * outside_vec / outside[..., None]
-    face = np.argmax(q, axis=-1)
-    normal_in = np.zeros_like(local)
-    np.put_along_axis(normal_in, face[..., None], np.take_along_axis(sign, face[..., None], -1), axis=-1)
+    normal_in = _AXES[np.argmax(q, axis=-1)] * sign
     is_out = outside > 0
     return outside + inside, np.where(is_out[..., None], normal_out, normal_in)
 

@@ -94,8 +94,10 @@ class FreeObject:
             if self.tilt >= self.tipping_angle:
                 self.knocked_over = True
 
-    def settle(self, dt: float) -> None:
+    def settle(self, dt: float) -> bool:
         """A knocked-over object falls until it lies on the ground; a leaning one that is no longer
-        pushed stays as it is (friction at the support edge)."""
+        pushed stays as it is (friction at the support edge). True if it moved."""
         if self.knocked_over and self.tilt < np.pi / 2:
             self.tilt = min(np.pi / 2, self.tilt + _FALL_SPEED * dt)
+            return True
+        return False

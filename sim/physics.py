@@ -41,6 +41,8 @@ _SUPPORT_NORMAL_Z = 0.3  # a surface whose normal points at least this much up c
 _HANGING_LIMIT = np.deg2rad(80)  # a collapsing span stops once it hangs this steeply
 _LIFTING_ANGLE = np.deg2rad(5)  # a pitch joint bent up more than this carries the span beyond it
 _MAX_RIDE_UP = 0.03  # m: deeper than this into a surface, a rotation is blocked instead of riding over
+_BLOCKED_RETRY = 0.2  # s before a blocked joint tries the same way again
+_QUERY_CUTOFF = 0.15  # m: contact queries ignore shapes farther than this beyond the body surface
 _SLIDE_RATIO = 0.5  # a node moving into a surface by less than this share of its motion slides along it
 
 
@@ -249,6 +251,8 @@ class VinePhysics:
         self.joint_mode = "position"
         self.joint_targets = self.q.copy()
         self.joint_rate_commands = np.zeros(n_joints)
+        self._blocked_until = np.zeros(n_joints)
+        self._blocked_sign = np.zeros(n_joints)
 
         # Spool: payout is material released, the odometer length is payout / 2.
         self.length = 0.0
@@ -343,9 +347,8 @@ class VinePhysics:
         self._step_joints(dt)
         self._step_growth(dt)
         self._step_droop(dt)
-        for obj in self.objects:
-            obj.settle(dt)
-        self._object_set = ShapeSet([o.shape() for o in self.objects])
+        if any(obj.settle(dt) for obj in self.objects):
+            self._object_set = ShapeSet([o.shape() for o in self.objects])
         self.stall_time = self.stall_time + dt if self.stalled else 0.0
         self.t += dt
 
@@ -374,7 +377,13 @@ class VinePhysics:
         # Backlash: the joint only moves when the motor has taken up the play on one side.
         driven = np.clip(np.clip(self.q, self.motor - p.backlash, self.motor + p.backlash), -limits, limits)
         for j in np.nonzero(np.abs(driven - self.q) > 1e-9)[0]:
-            self.q[j] += self._bend_joint(j, driven[j] - self.q[j])
+            delta = driven[j] - self.q[j]
+            if self.t < self._blocked_until[j] and np.sign(delta) == self._blocked_sign[j]:
+                continue  # pressed against something a moment ago: try again shortly, not every step
+            applied = self._bend_joint(j, delta)
+            self.q[j] += applied
+            if applied == 0.0:
+                self._blocked_until[j], self._blocked_sign[j] = self.t + _BLOCKED_RETRY, np.sign(delta)
         # A blocked joint's motor winds up only so far before it stalls against the load.
         reach = p.backlash + c.joint_wind_up
         self.motor = np.clip(self.motor, self.q - reach, self.q + reach)
@@ -406,7 +415,7 @@ class VinePhysics:
         new_frames = _upright(rotation @ self.frames[k : self.count])
         new_tip = (new_pos[-1] if new_pos.size else pivot) + along * new_frames[-1][:, 0]
         points = np.vstack([new_pos, new_tip])
-        distance, normal, _ = self.static.distance(points)
+        distance, normal, _ = self.static.distance(points, _QUERY_CUTOFF)
         clearance = distance - self.radius
         old = np.append(self.clearance[moved], self._tip_clearance())
         # Nothing may sink deeper than the slop, nor deeper than it already was.
@@ -431,7 +440,7 @@ class VinePhysics:
         return True
 
     def _tip_clearance(self) -> float:
-        distance, _, _ = self.static.distance(self.tip()[None])
+        distance, _, _ = self.static.distance(self.tip()[None], _QUERY_CUTOFF)
         return float(distance[0] - self.radius)
 
     def _step_growth(self, dt: float) -> None:
@@ -467,7 +476,7 @@ class VinePhysics:
         normals: list[np.ndarray] = []
         for _ in range(3):
             candidate = self.pos[k] + reach * direction
-            distance, normal, _ = self.static.distance(candidate[None])
+            distance, normal, _ = self.static.distance(candidate[None], _QUERY_CUTOFF)
             if distance[0] - self.radius >= -_PENETRATION_TOLERANCE:
                 break
             n = normal[0]
@@ -527,7 +536,7 @@ class VinePhysics:
         self.count = max(1, int(np.floor(length / self.ds + 1e-9)) + 1)
 
     def _update_clearance(self, nodes: np.ndarray) -> None:
-        distance, normal, _ = self.static.distance(self.pos[nodes])
+        distance, normal, _ = self.static.distance(self.pos[nodes], _QUERY_CUTOFF)
         self.clearance[nodes] = distance - self.radius
         self.normal[nodes] = normal
 
@@ -542,7 +551,7 @@ class VinePhysics:
         return int(np.nonzero(self._supported_nodes())[0][-1])
 
     def _tip_supported(self) -> bool:
-        distance, normal, _ = self.static.distance(self.tip()[None])
+        distance, normal, _ = self.static.distance(self.tip()[None], _QUERY_CUTOFF)
         return bool(distance[0] - self.radius < self.config.support_gap and normal[0, 2] > _SUPPORT_NORMAL_Z)
 
     def cantilever(self) -> tuple[int, float]:
@@ -584,12 +593,16 @@ class VinePhysics:
         if not self.objects:
             return
         pushed = False
+        low, high = points.min(axis=0) - self.radius, points.max(axis=0) + self.radius
         for i, obj in enumerate(self.objects):
+            shape = self._object_set.shapes[i]
+            reach = float(np.linalg.norm(shape.size))
+            if np.any(shape.center + reach < low) or np.any(shape.center - reach > high):
+                continue  # nowhere near the moved part of the body
             distance = self._object_set.distance_to(points, i)
             inside = distance < self.radius
             if not np.any(inside):
                 continue
-            shape = obj.shape()
             deepest = int(np.argmin(distance))
             # Push along the shape's normal at the deepest point, away from the body.
             _, normal, _ = ShapeSet([shape]).distance(points[deepest][None])
@@ -619,12 +632,14 @@ def _upright(frames: np.ndarray) -> np.ndarray:
     """Frames without roll: "left" horizontal, "up" in the vertical plane of the tangent. The body
     lies on its underside, so joints keep yawing about the most vertical axis they can and pitching
     about a horizontal one. A tangent (nearly) straight up or down keeps its frame."""
-    tangent = frames[:, :, 0]
-    left = np.cross([0.0, 0.0, 1.0], tangent)
-    norm = np.linalg.norm(left, axis=1)
+    tx, ty, tz = frames[:, 0, 0], frames[:, 1, 0], frames[:, 2, 0]
+    norm = np.hypot(tx, ty)  # left = z x tangent = (-ty, tx, 0)
     ok = norm > 1e-3
     out = frames.copy()
-    left = left[ok] / norm[ok, None]
-    out[ok, :, 1] = left
-    out[ok, :, 2] = np.cross(tangent[ok], left)
+    lx, ly = -ty[ok] / norm[ok], tx[ok] / norm[ok]
+    out[ok, 0, 1], out[ok, 1, 1], out[ok, 2, 1] = lx, ly, 0.0
+    # up = tangent x left
+    out[ok, 0, 2] = -tz[ok] * ly
+    out[ok, 1, 2] = tz[ok] * lx
+    out[ok, 2, 2] = tx[ok] * ly - ty[ok] * lx
     return out

@@ -16,7 +16,7 @@ from panovine.sim.views import JOINT_COLORS
 
 _BACKGROUND = (250, 250, 247)
 _BODY = (60, 60, 60)
-_FLOOR_SIZE = 3.0  # half extents above this belong to a floor: left out of the framing and drawing
+_FLOOR_SIZE = 1.0  # m, half extent: a box this wide with its top at z = 0 is the floor (not drawn)
 
 
 def _corners(shape: Shape) -> np.ndarray:
@@ -36,7 +36,9 @@ def _corners(shape: Shape) -> np.ndarray:
 
 
 def _is_floor(shape: Shape) -> bool:
-    return shape.kind == "box" and max(shape.size[0], shape.size[1]) > _FLOOR_SIZE
+    """The ground: a wide box whose top is at (or below) z = 0."""
+    top = shape.center[2] + np.abs(shape.rotation[2]) @ shape.size
+    return shape.kind == "box" and top <= 1e-6 and min(shape.size[0], shape.size[1]) > _FLOOR_SIZE
 
 
 class _Canvas:

@@ -1,0 +1,266 @@
+"""`panovine sim`: the simulated robot from the command line.
+
+    panovine sim view --task course --seed 3 --out views.png [--at 40] [--size 240x320]
+    panovine sim collect --task course --episodes 40 --out data/course.zarr [--workers 2]
+    panovine sim expert --task reach --episodes 20 [--replay-from 0] [--json]
+
+`view` runs the scripted expert (to the end of the episode, or to `--at` seconds) and writes the 19
+camera views as a labelled grid above a top and a side schematic of the body in the scene.
+`collect` records expert demonstrations at 15 Hz into a demonstration store (appending if it exists).
+`expert` measures the expert's success rate without rendering; with `--replay-from` it instead replays
+that seed's expert actions open loop in every episode (the replay baseline).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import shutil
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from panovine.cli import CommandError
+from panovine.robot_model import ModelConfigError
+
+DEFAULT_VIEW_SIZE = (240, 320)
+DEFAULT_LEARNING_SIZE = (96, 96)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    actions = parser.add_subparsers(metavar="ACTION")
+
+    view = actions.add_parser("view", help="write the 19 camera views and top/side schematics of an episode to PNG",
+                              description="Run the scripted expert and picture one moment of the episode.")
+    _scene_arguments(view)
+    view.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    view.add_argument("--out", type=Path, default=Path("views.png"), help="PNG to write (default views.png)")
+    view.add_argument("--at", type=float, default=None, metavar="SECONDS",
+                      help="picture this moment of the episode (default: when the task ends); 0 = the start")
+    view.add_argument("--size", type=_size, default=DEFAULT_VIEW_SIZE, metavar="HxW",
+                      help=f"view size (default {DEFAULT_VIEW_SIZE[0]}x{DEFAULT_VIEW_SIZE[1]})")
+    view.set_defaults(func=run_view)
+
+    collect = actions.add_parser("collect", help="record scripted-expert demonstrations into a store",
+                                 description="Record expert demonstrations at 15 Hz into a demonstration store "
+                                             "(created, or appended to when it exists).")
+    _scene_arguments(collect)
+    collect.add_argument("--episodes", type=_positive, default=40, help="episodes to record (default 40)")
+    collect.add_argument("--out", type=Path, required=True, help="the store (.zarr directory)")
+    collect.add_argument("--seed-start", type=int, default=0, help="seed of the first episode; the rest follow (default 0)")
+    collect.add_argument("--workers", type=_positive, default=1, help="parallel processes (default 1)")
+    collect.add_argument("--size", type=_size, default=DEFAULT_LEARNING_SIZE, metavar="HxW",
+                         help=f"view size (default {DEFAULT_LEARNING_SIZE[0]}x{DEFAULT_LEARNING_SIZE[1]})")
+    collect.set_defaults(func=run_collect)
+
+    expert = actions.add_parser("expert", help="measure the scripted expert (or open-loop replay) over seeds",
+                                description="Run the scripted expert without rendering over a range of seeds "
+                                            "and report success and failure reasons.")
+    _scene_arguments(expert)
+    expert.add_argument("--episodes", type=_positive, default=20, help="episodes (default 20)")
+    expert.add_argument("--seed-start", type=int, default=0, help="seed of the first episode (default 0)")
+    expert.add_argument("--replay-from", type=int, default=None, metavar="SEED",
+                        help="replay this seed's expert actions open loop instead (that seed itself is skipped)")
+    expert.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    expert.set_defaults(func=run_expert_command)
+
+
+def _scene_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", default="course", help="scene name (course, reach) or a scene YAML file (default course)")
+    parser.add_argument("--pick", action="append", default=[], metavar="CHOICE=OPTION",
+                        help="force a layout option, e.g. --pick target_kind=panel (repeatable)")
+    parser.add_argument("--held-out", action="store_true",
+                        help="also draw options the scene holds out of demonstrations (evaluation)")
+    parser.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto", help="renderer (default auto)")
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HEIGHTxWIDTH such as 96x96, got {text!r}") from None
+    if height < 8 or width < 8:
+        raise argparse.ArgumentTypeError(f"views must be at least 8x8 pixels, got {text!r}")
+    return height, width
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _picks(args: argparse.Namespace) -> dict[str, str]:
+    picks = {}
+    for item in args.pick:
+        name, sep, option = item.partition("=")
+        if not sep or not name or not option:
+            raise CommandError(f"--pick expects CHOICE=OPTION, got {item!r}")
+        picks[name] = option
+    return picks
+
+
+def _robot(args: argparse.Namespace, seed: int, render: bool, size=DEFAULT_LEARNING_SIZE):
+    from panovine.sim.robot import SimRobot
+
+    try:
+        return SimRobot(task=args.task, seed=seed, image_size=size, render_backend=args.backend, render=render,
+                        demonstration=not args.held_out, picks=_picks(args))
+    except ModelConfigError as err:
+        raise CommandError(str(err)) from None
+
+
+# ----------------------------------------------------------------------------------------- view
+def run_view(args: argparse.Namespace) -> int:
+    from panovine.montage import view_grid
+    from panovine.sim.expert import ScriptedExpert
+    from panovine.sim.schematic import draw_schematics
+
+    robot = _robot(args, args.seed, render=True, size=args.size)
+    with robot:
+        expert = ScriptedExpert(robot)
+        t = robot.now()
+        until = robot.spec.time_limit if args.at is None else args.at
+        while not robot.task_status().done and t < until - 1e-9:
+            robot.command(expert.act())
+            t = min(t + 1.0 / 15.0, until)
+            robot.wait_until(t)
+        frames = robot.render()
+        labels = [f"{name} {mount.facing}" for name, mount in zip(robot.camera_names, robot.model.cameras)]
+        grid = view_grid(frames, labels=labels, columns=7)
+        half = grid.shape[1] // 2
+        schematic = draw_schematics(robot.scene, robot.physics, width=half, height=int(half * 0.55))
+        pad = np.full((schematic.shape[0], grid.shape[1] - schematic.shape[1], 3), 255, np.uint8)
+        picture = np.vstack([grid, np.hstack([schematic, pad])])
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(args.out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
+            raise CommandError(f"cannot write {args.out}")
+        print(f"{args.out}: {robot.spec.name} seed {args.seed} at {robot.now():.1f} s, {robot.task_status()}, "
+              f"deployed {robot.physics.length:.2f} m, {int(robot.model.revealed_cameras(robot.physics.length).sum())} "
+              f"cameras out, layout {robot.scene.picks}, renderer {robot.render_backend}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------- collect
+def store_meta(robot, size: tuple[int, int]):
+    from panovine.episodes import StoreMeta
+    from panovine.sim.rollout import CONTROL_HZ
+
+    tables = [{"ticks": list(t.x), "degrees": [float(np.rad2deg(v)) for v in t.y]} for t in robot.model.joint_tables]
+    return StoreMeta(
+        camera_names=robot.camera_names,
+        image_size=size,
+        control_hz=CONTROL_HZ,
+        robot_model=robot.model.to_mapping(),
+        calibration={"joints": tables, "encoder_b": "reads the negative of encoder a",
+                     "base_length": "reported in metres (payout / 2), no table"},
+    )
+
+
+def _record_episode(job: tuple) -> tuple[int, str, dict]:
+    """One episode into its own store at `part` (so that parallel workers never share a writer)."""
+    from panovine.episodes import EpisodeWriter
+    from panovine.sim.rollout import run_expert
+
+    args, seed, part = job
+    robot = _robot(args, seed, render=True, size=args.size)
+    with robot, EpisodeWriter(part, store_meta(robot, args.size)) as writer:
+        with writer.episode(task=robot.spec.name, seed=seed) as episode:
+            result = run_expert(robot, on_step=episode.add)
+            info = {"failure": result.status.failure, "duration_s": round(result.status.t, 3),
+                    "layout": result.picks, "buckles": result.buckles, "renderer": robot.render_backend}
+            episode.finish(success=result.status.success, info=info)
+    return seed, part, {"success": result.status.success, "failure": result.status.failure, "wall": result.wall_seconds}
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    from panovine.episodes import EpisodeStore, EpisodeWriter, StoreError
+
+    seeds = list(range(args.seed_start, args.seed_start + args.episodes))
+    probe = _robot(args, seeds[0], render=False)
+    meta = store_meta(probe, args.size)
+    try:
+        writer = EpisodeWriter(args.out, meta)
+    except (StoreError, OSError) as err:
+        raise CommandError(str(err)) from None
+    parts = Path(tempfile.mkdtemp(prefix=f".{args.out.name}.", dir=args.out.parent))
+    jobs = [(args, seed, str(parts / f"seed_{seed}.zarr")) for seed in seeds]
+    outcomes = Counter()
+    try:
+        with writer, tqdm(total=len(jobs), desc=f"collect {probe.spec.name}", unit="episode") as bar:
+            done: dict[int, str] = {}
+            next_seed = 0
+
+            def commit_ready() -> None:
+                # Episodes go into the store in seed order, whatever order the workers finish in.
+                nonlocal next_seed
+                while next_seed < len(seeds) and seeds[next_seed] in done:
+                    part = done.pop(seeds[next_seed])
+                    writer.copy_episode(EpisodeStore(part), 0)
+                    shutil.rmtree(part, ignore_errors=True)
+                    next_seed += 1
+
+            def record(result) -> None:
+                seed, part, summary = result
+                done[seed] = part
+                outcomes["success" if summary["success"] else summary["failure"]] += 1
+                bar.set_postfix(success=f"{outcomes['success']}/{sum(outcomes.values())}")
+                bar.update()
+                commit_ready()
+
+            if args.workers == 1:
+                for job in jobs:
+                    record(_record_episode(job))
+            else:
+                with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+                    for result in pool.imap_unordered(_record_episode, jobs):
+                        record(result)
+    finally:
+        shutil.rmtree(parts, ignore_errors=True)
+    summary = ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items()))
+    print(f"{args.out}: recorded {len(seeds)} {probe.spec.name} episodes (seeds {seeds[0]}..{seeds[-1]}); {summary}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------- expert
+def run_expert_command(args: argparse.Namespace) -> int:
+    from panovine.sim.rollout import replay, run_expert
+
+    seeds = [s for s in range(args.seed_start, args.seed_start + args.episodes) if s != args.replay_from]
+    actions = None
+    if args.replay_from is not None:
+        source = run_expert(_robot(args, args.replay_from, render=False))
+        if not source.status.success:
+            raise CommandError(f"the expert failed seed {args.replay_from} ({source.status.failure}); replay a success")
+        actions = source.actions
+    results = []
+    for seed in tqdm(seeds, desc="replay" if actions is not None else "expert", unit="episode", disable=args.json):
+        robot = _robot(args, seed, render=False)
+        results.append(replay(robot, actions) if actions is not None else run_expert(robot))
+    successes = sum(r.status.success for r in results)
+    reasons = Counter(r.status.failure for r in results if not r.status.success)
+    report = {
+        "task": results[0].task if results else args.task,
+        "mode": "replay" if actions is not None else "expert",
+        "replay_from": args.replay_from,
+        "episodes": len(results),
+        "successes": successes,
+        "success_rate": successes / max(len(results), 1),
+        "failures": dict(reasons),
+        "mean_episode_s": float(np.mean([r.status.t for r in results])) if results else 0.0,
+        "per_seed": {r.seed: ("success" if r.status.success else r.status.failure) for r in results},
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for r in results:
+            print(f"seed {r.seed:4d}  {str(r.status):32s} layout {r.picks}")
+        print(f"{report['mode']} on {report['task']}: {successes}/{len(results)} succeeded "
+              f"({100 * report['success_rate']:.0f}%); failures {dict(reasons) or 'none'}")
+    return 0
