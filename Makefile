@@ -28,8 +28,20 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
+# The main job on the simulated robot, as a user would type it: the real firmware on a simulated bus behind
+# a pty (terminal 1 in the README), and the bus tools against it (terminal 2).
+DEMO_LINK ?= /tmp/panovine-demo-lead
 demo: setup
-	$(BIN)/panovine protocol demo
+	@set -e; rm -f $(DEMO_LINK); \
+	$(BIN)/panovine firmware-sim --nodes 6 --link $(DEMO_LINK) --quiet & sim=$$!; \
+	trap 'kill $$sim 2>/dev/null' EXIT; \
+	for i in $$(seq 1200); do [ -e $(DEMO_LINK) ] && break; kill -0 $$sim; sleep 0.1; done; \
+	set -x; \
+	$(BIN)/panovine bus scan --port $(DEMO_LINK); \
+	$(BIN)/panovine bus jog --port $(DEMO_LINK) --node 2 --motor 0 --duty 0.4 --ms 200; \
+	$(BIN)/panovine bus jog --port $(DEMO_LINK) --node 2 --motor 0 --duty -0.4 --ms 200; \
+	$(BIN)/panovine bus stats --port $(DEMO_LINK) --duration 2; \
+	$(BIN)/panovine bus monitor --port $(DEMO_LINK) --duration 2
 
 test: setup
 	$(BIN)/python -m pytest
