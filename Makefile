@@ -20,11 +20,13 @@ system-deps:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
 	fi
 
-# torch first, pinned: 2.13.0 is the CPU wheel on this disk; the package's own range admits it,
-# so pip installs nothing bigger afterwards.
+# torch first, pinned with a torchvision built for it (timm imports torchvision, and PyPI's torchvision
+# does not load beside the 2.13.0 CPU wheel). Both releases lie on the dev/CI machines' disk, so nothing
+# is downloaded; the package's own range (torch>=2.4,<3) admits these and 2.13.0 alike.
+TORCH_PINS ?= torch==2.14.1 torchvision==0.29.1
 $(VENV)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q $(TORCH_PINS)
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
