@@ -11,6 +11,7 @@ gets to it. Then the same at 2 Mbaud with a byte error rate of 1e-3 on both pair
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -20,11 +21,22 @@ from panovine.firmware import SimBus
 BAUDS = (1_000_000, 2_000_000, 6_000_000)
 
 
+def _current_config(sim: SimBus, decoder: P.FrameDecoder) -> P.BusConfig:
+    """The lead's bus settings, read back with a HELLO."""
+    sim.host_write(P.encode(P.Hello(nonce=1)))
+    for _ in range(100):
+        sim.advance(1e-3)
+        replies = [p.message for p in decoder.feed(sim.host_read()) if isinstance(p.message, P.HelloReply)]
+        if replies:
+            return replies[0].config
+    raise RuntimeError("the lead did not answer HELLO")
+
+
 def _settle(sim: SimBus, baud: int) -> None:
     decoder = P.FrameDecoder()
-    config = P.SetConfig(cycle_period_us=0, slot_timeout_us=150, node_command_timeout_ms=200, host_timeout_ms=250,
-                         enabled_mask=0x3F, stats_period_ms=0, reprobe_period_ms=100, bus_baud=baud)
-    sim.host_write(P.encode(config))
+    # The lead's own settings, run as fast as the wire allows at `baud`, without periodic BUS_STATS.
+    config = dataclasses.replace(_current_config(sim, decoder), cycle_period_us=0, stats_period_ms=0, bus_baud=baud)
+    sim.host_write(P.encode(P.SetConfig(config=config)))
     for _ in range(3000):  # up to 3 s: the locals hunt for a new rate
         sim.advance(1e-3)
         snaps = [p.message for p in decoder.feed(sim.host_read()) if isinstance(p.message, P.BusSnapshot)]

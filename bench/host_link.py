@@ -29,18 +29,10 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from panovine import protocol as wire
 from panovine.host.bus_client import BusClient
 from panovine.host.serial_link import open_port
 
 GOAL_CPU_SHARE = 0.25
-
-
-def bus_config(cycle_period_us: int, bus_baud: int) -> wire.SetConfig:
-    """The firmware's default bus settings with another cycle period and rate."""
-    return wire.SetConfig(cycle_period_us=cycle_period_us, slot_timeout_us=150, node_command_timeout_ms=200,
-                          host_timeout_ms=250, enabled_mask=0x3F, stats_period_ms=1000, reprobe_period_ms=100,
-                          bus_baud=bus_baud)
 
 
 @contextmanager
@@ -116,17 +108,18 @@ def main() -> None:
         link = Path(tmp) / "lead"
         with firmware_sim(link, fast=False):
             with BusClient(str(link), handshake_timeout=10, queue_size=4096) as client:
-                client.set_config(bus_config(2000, 2_000_000))
+                # The lead's own settings (read back), with the cycle period and rate of the phase.
+                client.set_config(cycle_period_us=2000, bus_baud=2_000_000)
                 time.sleep(0.5)  # the nodes settle into the new cycle
                 results["client_500"] = measure_client(client, args.seconds)
             results["raw_500"] = measure_raw(str(link), args.seconds)
             with BusClient(str(link), handshake_timeout=10, queue_size=4096) as client:
-                client.set_config(bus_config(0, 2_000_000))
+                client.set_config(cycle_period_us=0, bus_baud=2_000_000)
                 time.sleep(0.5)
                 results["client_max"] = measure_client(client, args.seconds)
         with firmware_sim(link, fast=True):
             with BusClient(str(link), handshake_timeout=10, queue_size=4096) as client:
-                client.set_config(bus_config(0, 2_000_000))
+                client.set_config(cycle_period_us=0, bus_baud=2_000_000)
                 time.sleep(0.5)
                 results["client_fast"] = measure_client(client, args.seconds)
     c500, raw = results["client_500"], results["raw_500"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -28,7 +29,7 @@ import numpy as np
 
 from panovine import protocol as wire
 from panovine.cli import CommandError
-from panovine.host.bus_client import BusClient, BusError, TimedSnapshot, firmware_text
+from panovine.host.bus_client import BusClient, BusError, TimedSnapshot, bus_config_text, enabled_nodes, firmware_text
 from panovine.host.capture import FRAME_TABLE_HEADER, CaptureError, CaptureWriter, decode_capture, frame_line, frame_record
 from panovine.host.config import EXAMPLE_CONFIG, ConfigError, JointConfig, RobotConfig
 from panovine.host.joint_control import MotorCommand, MotorMode
@@ -37,10 +38,8 @@ from panovine.host.serial_link import LinkError, SerialLink
 PORT_ENV = "PANOVINE_PORT"
 NODES = range(1, wire.SPEC.constants["num_locals"] + 1)
 MOTORS = range(wire.SPEC.constants["motors_per_node"])
-# NodeConfigData of a fresh local (firmware/lib/panovine_node config_store.cpp): what set-address keeps
-# for the settings it is not told, because the host cannot read a node's stored config.
-FIRMWARE_NODE_DEFAULTS = dict(command_timeout_ms=200, position_deadband_ticks=20, position_gain=0.0005,
-                              stall_timeout_ms=1000, encoder_jump_limit=512)
+# The node settings set-address may change besides the address (the rest of NodeConfigData, from the spec).
+NODE_SETTINGS = [f for f in wire.SPEC.records["NodeConfigData"].fields if f.name != "address"]
 # Latency histogram bin edges, ms over the fastest snapshot of the window.
 LATENCY_EDGES_MS = (0.0, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, math.inf)
 
@@ -62,9 +61,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
         return p
 
-    p = action("scan", "handshake, then list which nodes answer with their firmware and reset cause",
-               "Handshake with the lead; print its firmware, packet spec hash and bus rate, and for every "
-               "address 1-6 whether a node answers, its firmware version and why it last reset.")
+    p = action("scan", "handshake, then show the bus settings and which nodes answer, with their firmware and settings",
+               "Handshake with the lead; print its firmware, packet spec hash and bus settings, and for every "
+               "address 1-6 whether a node answers, its firmware version, why it last reset and its stored settings.")
     p.set_defaults(func=run_scan)
 
     p = action("monitor", "live table of every node: encoders, angles, IMU, status, data age, cycle rate",
@@ -107,13 +106,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.set_defaults(func=run_decode)
 
     p = action("set-address", "store a new bus address in a local node",
-               "Store a new address in the local node that answers at --node. The host cannot read a node's "
-               "other stored settings, so they are written too: the firmware defaults unless given here.")
+               "Store a new address in the local node that answers at --node. Its other stored settings (read "
+               "back from the lead, as `scan` shows them) stay as they are unless given here.")
     p.add_argument("--node", type=int, required=True, choices=NODES, metavar="OLD", help="the node's current address")
     p.add_argument("--to", type=int, required=True, choices=NODES, metavar="NEW", help="the address to store")
-    for name, value in FIRMWARE_NODE_DEFAULTS.items():
-        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value,
-                       help=f"stored with the address (default {value})")
+    for f in NODE_SETTINGS:
+        unit = f" [{f.unit}]" if f.unit else ""
+        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_number if f.type_name == "f32" else _whole,
+                       help=f"{f.doc}{unit} (default: keep the node's current value)")
     p.set_defaults(func=run_set_address)
 
 
@@ -128,6 +128,13 @@ def _number(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
     return value
+
+
+def _whole(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
 
 
 def _positive(text: str) -> float:
@@ -212,9 +219,10 @@ def _first_snapshot(bus: BusClient, timeout: float) -> TimedSnapshot:
 def run_scan(args: argparse.Namespace) -> int:
     with _bus(args) as bus:
         hello = bus.hello
-        enabled = [n for n in NODES if hello.enabled_mask >> (n - 1) & 1]
-        if sum(info.present for info in hello.nodes) < len(enabled):
-            time.sleep(0.3)  # a lead that just booted may still be probing: ask once more
+        enabled = enabled_nodes(hello.config)
+        deadline = time.monotonic() + 0.5  # a lead that just booted may still be probing: ask again a while
+        while sum(info.present for info in hello.nodes) < len(enabled) and time.monotonic() < deadline:
+            time.sleep(0.1)
             hello = bus.handshake()
     nodes = [{
         "address": address,
@@ -222,25 +230,29 @@ def run_scan(args: argparse.Namespace) -> int:
         "enabled": address in enabled,
         "firmware": firmware_text(info.firmware) if info.present else None,
         "reset_cause": _enum_name(info.reset_cause) if info.present else None,
+        "config": dataclasses.asdict(info.config) if info.present else None,
     } for address, info in zip(NODES, hello.nodes)]
     lead = {
         "firmware": firmware_text(hello.firmware),
         "schema_hash": hello.schema_hash,
         "protocol_version": hello.protocol_version,
         "reset_cause": _enum_name(hello.reset_cause),
-        "bus_baud": hello.bus_baud,
-        "cycle_period_us": hello.cycle_period_us,
+        "config": dataclasses.asdict(hello.config),
     }
-    period = "as fast as the wire allows" if not hello.cycle_period_us else f"period {hello.cycle_period_us} us"
     lines = [
         f"lead on {args.port}: firmware {lead['firmware']}, packet spec 0x{hello.schema_hash:08X} "
-        f"(protocol v{hello.protocol_version}), bus {hello.bus_baud / 1e6:g} Mbaud, {period}, "
-        f"reset cause {lead['reset_cause']}",
-        f"{'node':>4}  {'answers':<8} {'firmware':<9} reset cause",
+        f"(protocol v{hello.protocol_version}), reset cause {lead['reset_cause']}",
+        f"bus: {bus_config_text(hello.config)}",
+        f"{'node':>4}  {'answers':<8} {'firmware':<9} {'reset cause':<12} {'cmd t/o ms':>10} {'deadband':>8} "
+        f"{'gain':>9} {'stall ms':>8} {'jump lim':>8}",
     ]
     for n in nodes:
         answers = "yes" if n["present"] else ("no" if n["enabled"] else "disabled")
-        lines.append(f"{n['address']:>4}  {answers:<8} {n['firmware'] or '-':<9} {n['reset_cause'] or '-'}")
+        line = f"{n['address']:>4}  {answers:<8} {n['firmware'] or '-':<9} {n['reset_cause'] or '-':<12}"
+        if (c := n["config"]) is not None:
+            line += (f" {c['command_timeout_ms']:>10} {c['position_deadband_ticks']:>8} {c['position_gain']:>9.3g} "
+                     f"{c['stall_timeout_ms']:>8} {c['encoder_jump_limit']:>8}")
+        lines.append(line)
     present = sum(n["present"] for n in nodes)
     lines.append(f"{present} of {len(nodes)} nodes answer")
     _emit(args, {"port": args.port, "lead": lead, "nodes": nodes}, "\n".join(lines))
@@ -384,9 +396,13 @@ def run_jog(args: argparse.Namespace) -> int:
         if "estop" in lead_flags:
             raise CommandError("the lead is e-stopped: nothing would move (clear the e-stop first)")
         bus.send_motor_commands([MotorCommand(args.node, args.motor, MotorMode.PWM_PULSE, duty=args.duty, pulse_ms=args.ms)])
-        time.sleep(args.ms / 1000 + args.settle)
-        bus.drain_snapshots()
-        after = bus.latest
+        sent = bus.latest  # the pulse starts after this snapshot's cycle
+        # Done on the lead's clock, not this host's: a host that lags or buffers never reads a pulse half-run.
+        done_at = sent.lead_time + args.ms / 1000 + args.settle
+        try:
+            after = bus.wait_for_snapshot(lambda item: item.lead_time >= done_at, args.ms / 1000 + args.settle + args.timeout)
+        except BusError:
+            raise CommandError(f"the lead at {bus.port} stopped sending BUS_SNAPSHOTs during the pulse") from None
     ticks_before = list(before.snapshot.nodes[args.node - 1].encoder_ticks)
     ticks_after = list(after.snapshot.nodes[args.node - 1].encoder_ticks)
     change = ticks_after[args.motor] - ticks_before[args.motor]
@@ -577,23 +593,37 @@ def run_decode(args: argparse.Namespace) -> int:
 # --- set-address -----------------------------------------------------------------------------------
 
 
+def _option_error(message: str) -> str:
+    """A codec range error on SET_NODE_CONFIG.config.<field> as the option that set it says it."""
+    prefix = "SET_NODE_CONFIG.config."
+    if not message.startswith(prefix):
+        return message
+    field, _, rest = message[len(prefix):].partition(" ")
+    return f"--{field.replace('_', '-')} {rest}"
+
+
 def run_set_address(args: argparse.Namespace) -> int:
-    values = {name: getattr(args, name) for name in FIRMWARE_NODE_DEFAULTS}
-    try:
-        config = wire.NodeConfigData(address=args.to, **values)
-        wire.encode(wire.SetNodeConfig(node=args.node, config=config))  # range checks before touching the bus
+    given = {f.name: getattr(args, f.name) for f in NODE_SETTINGS if getattr(args, f.name) is not None}
+    try:  # range checks of what was given, before opening the port (the fields not given encode as valid)
+        wire.encode(wire.SetNodeConfig(node=args.node, config=wire.NodeConfigData(address=args.to, **given)))
     except wire.ProtocolValueError as err:
-        raise CommandError(str(err).replace("SET_NODE_CONFIG.config.", "--")) from None
+        raise CommandError(_option_error(str(err))) from None
     with _bus(args) as bus:
         nodes = bus.hello.nodes
         if not nodes[args.node - 1].present:
             raise CommandError(f"no node answers at address {args.node} (see `panovine bus scan`)")
         if args.to != args.node and nodes[args.to - 1].present:
             raise CommandError(f"address {args.to} is taken by another node; move that one first")
+        old = nodes[args.node - 1].config
+        config = dataclasses.replace(old, address=args.to, **given)
         try:
             bus.set_node_config(args.node, config, timeout=3.0)
         except BusError as err:
             raise CommandError(f"node {args.node} did not take address {args.to}: {err}") from None
-    _emit(args, {"node": args.node, "address": args.to, "config": dict(wire.flatten(wire.SetNodeConfig(node=args.node, config=config)))},
-          f"node {args.node} now answers at address {args.to}")
+    changed = [f"{name} {getattr(old, name):g} -> {value:g}" for name, value in dataclasses.asdict(config).items()
+               if name != "address" and getattr(old, name) != value]
+    kept = "also changed " + ", ".join(changed) if changed else "every other setting kept"
+    _emit(args, {"node": args.node, "address": args.to, "config": dataclasses.asdict(config),
+                 "previous_config": dataclasses.asdict(old)},
+          f"node {args.node} now answers at address {args.to} ({kept})")
     return 0

@@ -9,6 +9,10 @@
 - Commands: JOINT_COMMANDS (from `JointController`'s per-motor commands; every motor not named brakes),
   PRESSURE_SETPOINT (kPa through the config's `PressureScale`), and the acknowledged requests ESTOP,
   CLEAR_ESTOP, SET_CONFIG and SET_NODE_CONFIG, which wait for the lead's ACK and raise on refusal.
+- Settings: HELLO_REPLY carries the lead's bus settings (`hello.config`, a protocol BusConfig) and every
+  node's stored settings from its last PONG (`hello.nodes[k - 1].config`). `bus_config()` and
+  `node_config(node)` read them back from the lead now; `set_config(cycle_period_us=2000)` and
+  `set_node_config(node, address=6)` change only the fields named and keep the rest as the lead reports them.
 - Readback: every BUS_SNAPSHOT is stamped with the host receive time and the lead's clock (unwrapped);
   `latest` is the newest, `next_snapshot()` pops a bounded queue that drops the oldest entry when a slow
   consumer lets it fill (`dropped_snapshots` counts them). BUS_STATS and LOG are kept the same way.
@@ -25,6 +29,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 import random
 import threading
 import time
@@ -114,6 +119,30 @@ class _LeadClock:
 
 def firmware_text(version: Any) -> str:
     return f"{version.major}.{version.minor}.{version.patch}" if hasattr(version, "major") else ".".join(map(str, version))
+
+
+def enabled_nodes(config: Any) -> list[int]:
+    """The node addresses a BusConfig's enabled_mask polls."""
+    return [n for n in range(1, NUM_LOCAL_UNITS + 1) if config.enabled_mask >> (n - 1) & 1]
+
+
+def bus_config_text(config: Any) -> str:
+    """A BusConfig in one line for people."""
+    period = "as fast as the wire allows" if not config.cycle_period_us else f"every {config.cycle_period_us} us"
+    stats = f"every {config.stats_period_ms} ms" if config.stats_period_ms else "on request"
+    nodes = ",".join(map(str, enabled_nodes(config))) or "none"
+    return (f"{config.bus_baud / 1e6:g} Mbaud, cycle {period}, slot timeout {config.slot_timeout_us} us, "
+            f"node command timeout {config.node_command_timeout_ms} ms, host timeout {config.host_timeout_ms} ms, "
+            f"stats {stats}, re-probe every {config.reprobe_period_ms} ms, nodes {nodes}")
+
+
+def with_changes(record: Any, changes: dict[str, Any]) -> Any:
+    """A copy of a protocol record with `changes` applied; ValueError naming an unknown field."""
+    names = [f.name for f in dataclasses.fields(record)]
+    unknown = sorted(set(changes) - set(names))
+    if unknown:
+        raise ValueError(f"{type(record).__name__} has no field {', '.join(unknown)} (fields: {', '.join(names)})")
+    return dataclasses.replace(record, **changes)
 
 
 def _duty_units(fraction: float, what: str) -> int:
@@ -436,14 +465,36 @@ class BusClient:
         with self._command_lock:
             self._last_command = None
 
-    def set_config(self, config: Any, timeout: float = 0.5) -> Any:
-        """SET_CONFIG (a protocol SetConfig), acknowledged by the lead."""
-        return self._request(config, timeout)
+    def bus_config(self) -> Any:
+        """The bus settings the lead runs on now (a protocol BusConfig), read back with a HELLO."""
+        return self.handshake().config
 
-    def set_node_config(self, node: int, config: Any, timeout: float = 2.0) -> Any:
-        """SET_NODE_CONFIG: store `config` (a protocol NodeConfigData) in the node now at address `node`.
+    def node_config(self, node: int) -> Any:
+        """The stored settings (a protocol NodeConfigData) of the node at address `node`, as its last PONG
+        told the lead; BusError if no node answers there."""
+        if node not in wire.LOCAL_ADDRESSES:
+            raise ValueError(f"no node address {node} (nodes {wire.LOCAL_ADDRESSES.start}..{wire.LOCAL_ADDRESSES.stop - 1})")
+        info = self.handshake().nodes[node - 1]
+        if not info.present:
+            raise BusError(f"no node answers at address {node} on {self.port}")
+        return info.config
+
+    def set_config(self, config: Any = None, *, timeout: float = 0.5, **changes: Any) -> Any:
+        """SET_CONFIG, acknowledged by the lead; returns the BusConfig sent. `config` (a protocol BusConfig)
+        is the base, else the lead's current settings; keyword arguments change single fields of it:
+        `bus.set_config(cycle_period_us=2000)` keeps every other setting as it is."""
+        new = with_changes(self.bus_config() if config is None else config, changes)
+        self._request(wire.SetConfig(config=new), timeout)
+        return new
+
+    def set_node_config(self, node: int, config: Any = None, *, timeout: float = 2.0, **changes: Any) -> Any:
+        """SET_NODE_CONFIG: store settings in the node now at address `node`; returns the NodeConfigData sent.
+        `config` is the base, else the node's current settings; keyword arguments change single fields:
+        `bus.set_node_config(3, address=6)` moves node 3 to 6 and keeps its other settings.
         The lead acknowledges once the node answers at its (new) address."""
-        return self._request(wire.SetNodeConfig(node=node, config=config), timeout)
+        new = with_changes(self.node_config(node) if config is None else config, changes)
+        self._request(wire.SetNodeConfig(node=node, config=new), timeout)
+        return new
 
     def _request(self, message: Any, timeout: float) -> Any:
         start = time.monotonic()

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from panovine import protocol as wire
+from panovine.host.bus_client import bus_config_text
 from panovine.host.serial_link import RX, TX
 
 MAGIC = b"PANOVINE-CAPTURE 1\n"
@@ -189,7 +190,9 @@ def summarize(message: Any) -> str:
     if isinstance(message, wire.HelloReply):
         fw = message.firmware
         return (f"spec 0x{message.schema_hash:08X} v{message.protocol_version}, firmware {fw.major}.{fw.minor}.{fw.patch}, "
-                f"{message.node_count} nodes, {message.bus_baud / 1e6:g} Mbaud, nonce {message.nonce}")
+                f"{message.node_count} nodes, nonce {message.nonce}; bus {bus_config_text(message.config)}")
+    if isinstance(message, wire.SetConfig):
+        return bus_config_text(message.config)
     if isinstance(message, wire.BusSnapshot):
         present = "".join(str(i) if n.present else "-" for i, n in enumerate(message.nodes, start=1))
         return (f"cycle {message.cycle}, lead {message.lead_time_us} us, nodes {present}, "

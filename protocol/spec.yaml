@@ -169,6 +169,7 @@ records:
       - {name: firmware, type: FirmwareVersion, doc: "the node's firmware version"}
       - {name: reset_cause, type: ResetCause, doc: "why the node last started"}
       - {name: schema_hash, type: u32, doc: "the node's packet spec hash"}
+      - {name: config, type: NodeConfigData, doc: "the node's stored settings, from its last PONG"}
   NodeStats:
     doc: Per-node bus counters kept by the lead, plus the node's own counters from its last report.
     fields:
@@ -178,6 +179,17 @@ records:
       - {name: framing_errors, type: u32, doc: "return-pair framing errors during this node's slot"}
       - {name: seq_gaps, type: u32, doc: "reports missed, by the node's sequence number"}
       - {name: node, type: NodeCounters, doc: "the node's own counters"}
+  BusConfig:
+    doc: The lead's bus settings (SET_CONFIG writes them, HELLO_REPLY reads them back); kept until reset.
+    fields:
+      - {name: cycle_period_us, type: u32, unit: us, range: [0, 1000000], doc: "bus cycle period; 0 = as fast as the wire allows"}
+      - {name: slot_timeout_us, type: u16, unit: us, range: [20, 60000], doc: "how long the lead waits for a report after granting the token"}
+      - {name: node_command_timeout_ms, type: u16, unit: ms, range: [10, 10000], doc: "locals stop their motors after this long without a command"}
+      - {name: host_timeout_ms, type: u16, unit: ms, range: [10, 10000], doc: "the lead stops every motor after this long without a valid host command"}
+      - {name: enabled_mask, type: u8, doc: "bit k-1 enables node k"}
+      - {name: stats_period_ms, type: u16, unit: ms, doc: "BUS_STATS period; 0 = only on GET_STATS"}
+      - {name: reprobe_period_ms, type: u16, unit: ms, range: [10, 60000], doc: "how often a missing node is probed again"}
+      - {name: bus_baud, type: u32, unit: baud, range: [1000000, 6000000], doc: "RS-485 rate: 1, 1.5, 2, 3, 4 or 6 Mbaud (exact on Teensy 4)"}
 
 messages:
   # ---- host -> lead -------------------------------------------------------------------------------
@@ -190,16 +202,9 @@ messages:
   SET_CONFIG:
     id: 0x03
     direction: host->lead
-    doc: Bus settings; the lead answers ACK and keeps them until reset.
+    doc: Bus settings; the lead answers ACK and keeps them until reset (HELLO_REPLY reads them back).
     fields:
-      - {name: cycle_period_us, type: u32, unit: us, range: [0, 1000000], doc: "bus cycle period; 0 = as fast as the wire allows"}
-      - {name: slot_timeout_us, type: u16, unit: us, range: [20, 60000], doc: "how long the lead waits for a report after granting the token"}
-      - {name: node_command_timeout_ms, type: u16, unit: ms, range: [10, 10000], doc: "locals stop their motors after this long without a command"}
-      - {name: host_timeout_ms, type: u16, unit: ms, range: [10, 10000], doc: "the lead stops every motor after this long without a valid host command"}
-      - {name: enabled_mask, type: u8, doc: "bit k-1 enables node k"}
-      - {name: stats_period_ms, type: u16, unit: ms, doc: "BUS_STATS period; 0 = only on GET_STATS"}
-      - {name: reprobe_period_ms, type: u16, unit: ms, range: [10, 60000], doc: "how often a missing node is probed again"}
-      - {name: bus_baud, type: u32, unit: baud, range: [1000000, 6000000], doc: "RS-485 rate: 1, 1.5, 2, 3, 4 or 6 Mbaud (exact on Teensy 4)"}
+      - {name: config, type: BusConfig, doc: "the settings to run on"}
   JOINT_COMMANDS:
     id: 0x04
     direction: host->lead
@@ -252,9 +257,7 @@ messages:
       - {name: nonce, type: u32, doc: "the HELLO's nonce"}
       - {name: reset_cause, type: ResetCause, doc: "why the lead last started"}
       - {name: node_count, type: u8, range: [0, 6], doc: "locals present now"}
-      - {name: enabled_mask, type: u8, doc: "bit k-1 set: node k is polled"}
-      - {name: bus_baud, type: u32, unit: baud, doc: "RS-485 rate"}
-      - {name: cycle_period_us, type: u32, unit: us, doc: "configured bus cycle period (0 = as fast as possible)"}
+      - {name: config, type: BusConfig, doc: "the bus settings the lead runs on now"}
       - {name: nodes, type: NodeInfo, length: num_locals, doc: "index k-1 is node k"}
   BUS_SNAPSHOT:
     id: 0x10

@@ -4,6 +4,7 @@ stream). End-to-end tests use the real `panovine firmware-sim` instead (tests/te
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import select
 import threading
@@ -74,8 +75,8 @@ class Pty:
 @dataclass
 class FakeLead:
     """Lead side of a Pty, scripted: answers HELLO with `hello` (or the raw `hello_frame`), ACKs requests
-    with `ack_result` (None: never), streams `snapshot_rate` snapshots per second, and records every
-    message the host sent."""
+    with `ack_result` (None: never) and, when that is ok, applies SET_CONFIG and SET_NODE_CONFIG to `hello`
+    as the lead would; streams `snapshot_rate` snapshots per second, and records every message the host sent."""
 
     pty: Pty
     hello: Any = field(default_factory=lambda: wire.HelloReply(schema_hash=wire.SCHEMA_HASH,
@@ -131,6 +132,16 @@ class FakeLead:
                 self.send(wire.BusSnapshot(cycle=self._cycle, lead_time_us=int(now * 1e6) & 0xFFFFFFFF))
                 next_snapshot += 1 / self.snapshot_rate
 
+    def _apply(self, request: Any) -> None:
+        """What the firmware's lead does with an accepted request: its HELLO_REPLY shows the new settings."""
+        if isinstance(request, wire.SetConfig):
+            self.hello.config = request.config
+        elif isinstance(request, wire.SetNodeConfig):
+            nodes = self.hello.nodes
+            moved = dataclasses.replace(nodes[request.node - 1], config=request.config)
+            nodes[request.node - 1] = wire.NodeInfo()  # nobody there any more, unless it stayed
+            nodes[request.config.address - 1] = moved
+
     def _answer(self, packet: wire.Packet) -> None:
         m = packet.message
         if isinstance(m, wire.Hello):
@@ -140,6 +151,8 @@ class FakeLead:
                 self.hello.nonce = m.nonce
                 self.send(self.hello)
         elif isinstance(m, (wire.SetConfig, wire.Estop, wire.ClearEstop, wire.SetNodeConfig)) and self.ack_result is not None:
+            if self.ack_result == wire.AckResult.ok and self.hello is not None:
+                self._apply(m)
             self.send(wire.Ack(acked_type=packet.type_id, acked_sequence=packet.sequence, result=self.ack_result))
         elif isinstance(m, wire.GetStats):
             self.send(wire.BusStats(cycles=self._cycle))

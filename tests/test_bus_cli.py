@@ -4,6 +4,7 @@ against the real firmware simulation."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import struct
 
@@ -16,12 +17,23 @@ from panovine.host.capture import MAGIC, CaptureWriter, decode_capture
 from panovine.host.serial_link import RX, TX
 
 
+BUS_CONFIG = wire.BusConfig(cycle_period_us=2500, slot_timeout_us=180, node_command_timeout_ms=300, host_timeout_ms=350,
+                            enabled_mask=0x3F, stats_period_ms=0, reprobe_period_ms=120, bus_baud=2_000_000)
+
+
+def node_settings(address: int) -> wire.NodeConfigData:
+    """Stored settings unlike the firmware defaults, different for every node."""
+    return wire.NodeConfigData(address=address, command_timeout_ms=300, position_deadband_ticks=10 + address,
+                               position_gain=0.125, stall_timeout_ms=1500 + address, encoder_jump_limit=600)
+
+
 def six_nodes(missing: tuple[int, ...] = ()) -> wire.HelloReply:
     return wire.HelloReply(
         schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION, firmware=wire.FirmwareVersion(0, 3, 1),
-        enabled_mask=0x3F, bus_baud=2_000_000, node_count=6 - len(missing),
+        config=BUS_CONFIG, node_count=6 - len(missing),
         nodes=[wire.NodeInfo(present=a not in missing, firmware=wire.FirmwareVersion(0, 3, 1),
-                             reset_cause=wire.ResetCause.watchdog if a == 2 else wire.ResetCause.power_on)
+                             reset_cause=wire.ResetCause.watchdog if a == 2 else wire.ResetCause.power_on,
+                             config=node_settings(a))
                for a in range(1, 7)],
     )
 
@@ -104,18 +116,35 @@ def test_scan_json_lists_every_address(capsys, pty):
     data = json.loads(out)
     assert [n["address"] for n in data["nodes"]] == [1, 2, 3, 4, 5, 6]
     assert [n["present"] for n in data["nodes"]] == [True, True, True, False, True, True]
-    assert data["nodes"][1] == {"address": 2, "present": True, "enabled": True, "firmware": "0.3.1", "reset_cause": "watchdog"}
+    assert data["nodes"][1] == {"address": 2, "present": True, "enabled": True, "firmware": "0.3.1", "reset_cause": "watchdog",
+                                "config": dataclasses.asdict(node_settings(2))}
     assert data["nodes"][3]["firmware"] is None and data["nodes"][3]["reset_cause"] is None
-    assert data["lead"]["schema_hash"] == wire.SCHEMA_HASH and data["lead"]["bus_baud"] == 2_000_000
+    assert data["nodes"][3]["config"] is None
+    assert data["lead"]["schema_hash"] == wire.SCHEMA_HASH and data["lead"]["config"] == dataclasses.asdict(BUS_CONFIG)
 
 
 def test_scan_text(capsys, pty):
     with FakeLead(pty, hello=six_nodes(missing=(4,))):
         code, out, _ = run(capsys, "scan", "--port", str(pty.path))
     assert code == 0
-    assert f"packet spec 0x{wire.SCHEMA_HASH:08X}" in out and "2 Mbaud" in out
+    assert f"packet spec 0x{wire.SCHEMA_HASH:08X}" in out
+    assert ("bus: 2 Mbaud, cycle every 2500 us, slot timeout 180 us, node command timeout 300 ms, host timeout 350 ms, "
+            "stats on request, re-probe every 120 ms, nodes 1,2,3,4,5,6") in out
     assert "5 of 6 nodes answer" in out
-    assert any(line.split()[:2] == ["4", "no"] for line in out.splitlines())
+    rows = {line.split()[0]: line.split() for line in out.splitlines() if line.split() and line.split()[0].isdigit()}
+    assert rows["4"][:2] == ["4", "no"] and len(rows["4"]) == 4  # firmware and reset cause "-", no settings
+    assert rows["6"] == ["6", "yes", "0.3.1", "power_on", "300", "16", "0.125", "1506", "600"]
+
+
+def test_scan_marks_disabled_nodes(capsys, pty):
+    hello = six_nodes(missing=(5, 6))
+    hello.config = dataclasses.replace(BUS_CONFIG, enabled_mask=0x0F)
+    with FakeLead(pty, hello=hello):
+        code, out, _ = run(capsys, "scan", "--port", str(pty.path), "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert [n["enabled"] for n in data["nodes"]] == [True] * 4 + [False] * 2
+    assert data["lead"]["config"]["enabled_mask"] == 0x0F
 
 
 def test_jog_refuses_a_missing_node(capsys, pty):
@@ -127,23 +156,43 @@ def test_jog_refuses_a_missing_node(capsys, pty):
     assert all(m.mode == wire.MotorMode.brake for c in commands for n in c.nodes for m in n.motor)
 
 
-def test_set_address_checks_both_addresses_and_writes_the_defaults(capsys, pty):
+def test_set_address_checks_both_addresses_and_keeps_the_nodes_settings(capsys, pty):
     with FakeLead(pty, hello=six_nodes(missing=(5,))) as lead:
         one_line_error(*run(capsys, "set-address", "--port", str(pty.path), "--node", "5", "--to", "2")[::2],
                        "no node answers at address 5")
         one_line_error(*run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "2")[::2],
                        "address 2 is taken")
-        code, out, _ = run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "5",
-                           "--command-timeout-ms", "300")
-        assert code == 0 and "node 3 now answers at address 5" in out
+        code, out, _ = run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "5")
+        assert code == 0 and "node 3 now answers at address 5 (every other setting kept)" in out
         request = lead.messages(wire.SetNodeConfig)[-1]
-        assert request.node == 3 and request.config.address == 5
-        assert request.config.command_timeout_ms == 300 and request.config.position_deadband_ticks == 20
+        assert request.node == 3 and request.config == dataclasses.replace(node_settings(3), address=5)
+        code, out, _ = run(capsys, "set-address", "--port", str(pty.path), "--node", "5", "--to", "3",
+                           "--stall-timeout-ms", "700", "--position-gain", "0.5", "--json")
+        assert code == 0
+        request = lead.messages(wire.SetNodeConfig)[-1]
+        assert request.node == 5
+        assert request.config == dataclasses.replace(node_settings(3), stall_timeout_ms=700, position_gain=0.5)
+        assert json.loads(out)["previous_config"] == dataclasses.asdict(dataclasses.replace(node_settings(3), address=5))
         lead.ack_result = wire.AckResult.timeout
         one_line_error(*run(capsys, "set-address", "--port", str(pty.path), "--node", "3", "--to", "5")[::2],
                        "did not take address 5: .*refused SET_NODE_CONFIG: timeout")
+        requests = len(lead.messages(wire.SetNodeConfig))
+    # Out of range: refused before the port is opened.
     one_line_error(*run(capsys, "set-address", "--port", "x", "--node", "3", "--to", "5",
-                        "--command-timeout-ms", "5")[::2], "command_timeout_ms = 5 is outside")
+                        "--command-timeout-ms", "5")[::2], "error: --command-timeout-ms = 5 is outside the declared range")
+    one_line_error(*run(capsys, "set-address", "--port", "x", "--node", "3", "--to", "5",
+                        "--encoder-jump-limit", "0")[::2], "error: --encoder-jump-limit = 0 is outside")
+    assert len(lead.messages(wire.SetNodeConfig)) == requests
+
+
+def test_set_address_help_names_every_node_setting(capsys):
+    with pytest.raises(SystemExit):
+        main(["bus", "set-address", "--help"])
+    out = capsys.readouterr().out
+    for option in ("--command-timeout-ms", "--position-deadband-ticks", "--position-gain", "--stall-timeout-ms",
+                   "--encoder-jump-limit"):
+        assert option in out
+    assert "keep the node's current value" in out
 
 
 def test_stats_and_monitor_json(capsys, pty):
@@ -186,6 +235,10 @@ def test_capture_then_decode_reproduces_the_frames(capsys, pty, tmp_path):
     assert len(frames) == len(capture.frames)
     assert [f.get("type") for f in frames if f["ok"]] == [f.packet.message.NAME for f in capture.frames if f.ok]
     assert [f["type"] for f in frames if f["direction"] == "tx"] == ["HELLO"]
+    code, out, _ = run(capsys, "decode", str(path))
+    hello_rows = [line for line in out.splitlines() if "HELLO_REPLY" in line]
+    assert code == 0 and len(hello_rows) == 1
+    assert "6 nodes" in hello_rows[0] and "bus 2 Mbaud, cycle every 2500 us, slot timeout 180 us" in hello_rows[0]
 
 
 def test_decode_shows_corrupt_frames_as_such(capsys, tmp_path):

@@ -68,6 +68,15 @@ class Host:
         self.run_until(replies, timeout)
         return replies()[0]
 
+    def bus_config(self) -> P.BusConfig:
+        """The lead's current bus settings, read back through the handshake."""
+        return self.request(P.Hello(nonce=0xC0F1), P.HelloReply, match=lambda r: r.nonce == 0xC0F1).config
+
+    def set_config(self, **changes) -> P.Ack:
+        """SET_CONFIG with the current settings and these fields changed; returns the lead's ACK."""
+        config = dataclasses.replace(self.bus_config(), **changes)
+        return self.request(P.SetConfig(config=config), P.Ack)
+
 
 def joint_commands(mode: P.MotorMode, *, duty: int = 0, pulse_ms: int = 0, target: int = 0, max_duty: int = 10000):
     command = P.MotorCommand(mode=mode, duty=duty, pulse_ms=pulse_ms, target_ticks=target, max_duty=max_duty)
@@ -99,9 +108,27 @@ def test_handshake_reports_schema_firmware_and_nodes(host):
     assert reply.nonce == 0xBEEF
     assert reply.protocol_version == P.PROTOCOL_VERSION
     assert reply.node_count == 6
-    assert reply.bus_baud == 2_000_000
     assert reply.reset_cause == P.ResetCause.power_on
+    assert reply.config == P.BusConfig(cycle_period_us=0, slot_timeout_us=150, node_command_timeout_ms=200,
+                                       host_timeout_ms=250, enabled_mask=0x3F, stats_period_ms=1000,
+                                       reprobe_period_ms=100, bus_baud=2_000_000)  # the firmware defaults
     assert all(info.present and info.schema_hash == P.SCHEMA_HASH for info in reply.nodes)
+    # Each node's stored settings from its PONG: a fresh local has no stored config, so the build defaults.
+    assert [info.config.address for info in reply.nodes] == list(ALL)
+    assert all(info.config == P.NodeConfigData(address=info.config.address, command_timeout_ms=200,
+                                               position_deadband_ticks=20,
+                                               position_gain=pytest.approx(0.0005, rel=1e-6),  # an f32
+                                               stall_timeout_ms=1000, encoder_jump_limit=512)
+               for info in reply.nodes)
+
+
+def test_set_config_is_read_back_field_by_field(host):
+    assert host.set_config(cycle_period_us=4000, slot_timeout_us=300, host_timeout_ms=500, stats_period_ms=0,
+                           reprobe_period_ms=200, enabled_mask=0x1F).result == P.AckResult.ok
+    config = host.bus_config()
+    assert (config.cycle_period_us, config.slot_timeout_us, config.host_timeout_ms, config.stats_period_ms,
+            config.reprobe_period_ms, config.enabled_mask) == (4000, 300, 500, 0, 200, 0x1F)
+    assert (config.node_command_timeout_ms, config.bus_baud) == (200, 2_000_000)  # untouched
 
 
 def test_six_nodes_every_cycle_complete_and_never_two_drivers(host):
@@ -122,9 +149,7 @@ def test_six_nodes_every_cycle_complete_and_never_two_drivers(host):
 
 def test_dead_node_is_missing_at_once_and_the_others_keep_their_rate(host):
     sim = host.sim
-    host.send(P.SetConfig(cycle_period_us=2000, slot_timeout_us=150, node_command_timeout_ms=200,
-                          host_timeout_ms=250, enabled_mask=0x3F, stats_period_ms=1000, reprobe_period_ms=100,
-                          bus_baud=2_000_000))
+    assert host.set_config(cycle_period_us=2000).result == P.AckResult.ok
     host.run(0.1)
     reports = lambda: [sim.node_info(n).reports_sent for n in ALL]  # noqa: E731
     r0 = reports()
@@ -323,26 +348,25 @@ def test_estop_latches_until_cleared(host):
 
 def test_baud_change_locals_follow(host):
     sim = host.sim
-    ack = host.request(P.SetConfig(cycle_period_us=0, slot_timeout_us=100, node_command_timeout_ms=200,
-                                   host_timeout_ms=250, enabled_mask=0x3F, stats_period_ms=0,
-                                   reprobe_period_ms=50, bus_baud=6_000_000), P.Ack)
+    ack = host.set_config(slot_timeout_us=100, stats_period_ms=0, reprobe_period_ms=50, bus_baud=6_000_000)
     assert ack.result == P.AckResult.ok
     host.run_until(lambda: all_present(host) and all(sim.node_info(n).baud == 6_000_000 for n in ALL), timeout=2.5)
     before = sim.bus_stats().cycles
     host.run(0.1)
     assert (sim.bus_stats().cycles - before) / 0.1 > 1500
-    bad = host.request(P.SetConfig(cycle_period_us=0, slot_timeout_us=100, node_command_timeout_ms=200,
-                                   host_timeout_ms=250, enabled_mask=0x3F, stats_period_ms=0,
-                                   reprobe_period_ms=50, bus_baud=2_500_000), P.Ack)
+    assert host.bus_config().bus_baud == 6_000_000
+    bad = host.set_config(bus_baud=2_500_000)
     assert bad.result == P.AckResult.invalid_argument
+    assert host.bus_config().bus_baud == 6_000_000  # refused: nothing applied
 
 
 def test_set_node_config_moves_a_unit_to_a_free_address():
     with SimBus(nodes=5, seed=3) as sim:
         host = Host(sim)
         host.run_until(lambda: all_present(host, (1, 2, 3, 4, 5)), timeout=0.2)
-        config = P.NodeConfigData(address=6, command_timeout_ms=200, position_deadband_ticks=20,
-                                  position_gain=0.0005, stall_timeout_ms=1000, encoder_jump_limit=512)
+        stored = host.request(P.Hello(nonce=4), P.HelloReply).nodes[2].config
+        assert stored.address == 3
+        config = dataclasses.replace(stored, address=6, stall_timeout_ms=2500)
         taken = host.request(P.SetNodeConfig(node=3, config=dataclasses.replace(config, address=4)), P.Ack)
         assert taken.result == P.AckResult.invalid_argument
         ack = host.request(P.SetNodeConfig(node=3, config=config), P.Ack, timeout=0.1)
@@ -352,6 +376,9 @@ def test_set_node_config_moves_a_unit_to_a_free_address():
         assert snap.nodes[5].present and not snap.nodes[2].present
         assert not snap.nodes[5].status & P.NodeStatus.default_address
         assert sim.node_info(3).address == 6
+        reply = host.request(P.Hello(nonce=5), P.HelloReply)
+        assert reply.nodes[5].present and reply.nodes[5].config == config
+        assert not reply.nodes[2].present
         sim.set_power(3, False)  # stored: it comes back at 6 after a power cycle
         host.run(0.1)
         sim.set_power(3, True)
@@ -361,12 +388,13 @@ def test_set_node_config_moves_a_unit_to_a_free_address():
 
 def test_command_timeout_from_set_config_reaches_the_nodes(host):
     sim = host.sim
-    host.request(P.SetConfig(cycle_period_us=0, slot_timeout_us=150, node_command_timeout_ms=50,
-                             host_timeout_ms=250, enabled_mask=0x3F, stats_period_ms=1000,
-                             reprobe_period_ms=100, bus_baud=2_000_000), P.Ack)
+    assert host.set_config(node_command_timeout_ms=50).result == P.AckResult.ok
     host.run(0.05)
     reply = host.request(P.Hello(nonce=3), P.HelloReply)
+    assert reply.config.node_command_timeout_ms == 50
     assert all(info.present for info in reply.nodes)
+    # The lead stored the new timeout in every node; the PONG that confirmed it is what HELLO_REPLY shows.
+    assert all(info.config.command_timeout_ms == 50 and info.config.stall_timeout_ms == 1000 for info in reply.nodes)
     host.send(joint_commands(P.MotorMode.pwm_pulse, duty=2000, pulse_ms=60000))
     host.run(0.01)
     sim.set_drop_rate("forward", 1.0)

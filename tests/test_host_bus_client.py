@@ -4,6 +4,7 @@ simulation: tests/test_host_e2e.py.)"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -18,6 +19,7 @@ from panovine.host.bus_client import (
     SPEC_MISMATCH_ADVICE,
     AckError,
     BusClient,
+    BusError,
     BusTimeout,
     HandshakeTimeout,
     NotALead,
@@ -41,6 +43,22 @@ def config():
     return load_example()
 
 
+# Settings unlike the firmware defaults, so a test sees that they were read back rather than assumed.
+LEAD_CONFIG = wire.BusConfig(cycle_period_us=3000, slot_timeout_us=220, node_command_timeout_ms=180, host_timeout_ms=400,
+                             enabled_mask=0x2F, stats_period_ms=500, reprobe_period_ms=150, bus_baud=3_000_000)
+
+
+def node_settings(address: int) -> wire.NodeConfigData:
+    return wire.NodeConfigData(address=address, command_timeout_ms=100 + address, position_deadband_ticks=30 + address,
+                               position_gain=0.25, stall_timeout_ms=2000 + address, encoder_jump_limit=700 + address)
+
+
+def lead_with_nodes(*present: int) -> wire.HelloReply:
+    return wire.HelloReply(
+        schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION, config=LEAD_CONFIG, node_count=len(present),
+        nodes=[wire.NodeInfo(present=a in present, config=node_settings(a)) for a in range(1, 7)])
+
+
 def client(pty, **kwargs) -> BusClient:
     kwargs.setdefault("handshake_timeout", 0.5)
     return BusClient(str(pty.path), **kwargs)
@@ -51,10 +69,10 @@ def client(pty, **kwargs) -> BusClient:
 
 def test_handshake_returns_the_lead_reply(pty):
     hello = wire.HelloReply(schema_hash=wire.SCHEMA_HASH, protocol_version=wire.PROTOCOL_VERSION,
-                            firmware=wire.FirmwareVersion(1, 2, 3), bus_baud=2_000_000, node_count=6)
+                            firmware=wire.FirmwareVersion(1, 2, 3), config=LEAD_CONFIG, node_count=6)
     with FakeLead(pty, hello=hello) as lead, client(pty) as bus:
         assert bus.hello.firmware == wire.FirmwareVersion(1, 2, 3)
-        assert bus.hello.bus_baud == 2_000_000
+        assert bus.hello.config == LEAD_CONFIG
         assert lead.messages(wire.Hello)[-1].nonce == bus.hello.nonce
 
 
@@ -159,13 +177,46 @@ def test_acknowledged_requests(pty):
         assert ack.acked_type == wire.Estop.TYPE_ID and ack.result == wire.AckResult.ok
         bus.clear_estop()
         bus.set_node_config(3, wire.NodeConfigData(address=4))
-        assert lead.messages(wire.SetNodeConfig)[-1].config.address == 4
+        assert lead.messages(wire.SetNodeConfig)[-1].config == wire.NodeConfigData(address=4)
         lead.ack_result = wire.AckResult.not_permitted
         with pytest.raises(AckError, match="refused SET_CONFIG: not_permitted"):
-            bus.set_config(wire.SetConfig())
+            bus.set_config(wire.BusConfig())
         lead.ack_result = None
         with pytest.raises(AckError, match="did not acknowledge ESTOP within 0.2 s"):
             bus.estop(timeout=0.2)
+
+
+def test_set_config_changes_only_the_fields_named(pty):
+    with FakeLead(pty, hello=lead_with_nodes(1, 2, 3)) as lead, client(pty) as bus:
+        assert bus.bus_config() == LEAD_CONFIG
+        sent = bus.set_config(cycle_period_us=0, bus_baud=6_000_000)
+        expected = dataclasses.replace(LEAD_CONFIG, cycle_period_us=0, bus_baud=6_000_000)
+        assert sent == expected and lead.messages(wire.SetConfig)[-1].config == expected
+        assert bus.bus_config() == expected  # read back from the lead
+        base = wire.BusConfig(enabled_mask=0x3F)
+        assert bus.set_config(base, host_timeout_ms=300) == dataclasses.replace(base, host_timeout_ms=300)
+        assert lead.messages(wire.SetConfig)[-1].config.host_timeout_ms == 300
+        requests = len(lead.messages(wire.SetConfig))
+        with pytest.raises(ValueError, match="BusConfig has no field baud .*bus_baud"):
+            bus.set_config(baud=1_000_000)
+        with pytest.raises(wire.ProtocolValueError, match="host_timeout_ms = 5 is outside"):
+            bus.set_config(host_timeout_ms=5)
+        assert len(lead.messages(wire.SetConfig)) == requests  # neither was sent
+
+
+def test_set_node_config_keeps_the_nodes_other_settings(pty):
+    with FakeLead(pty, hello=lead_with_nodes(1, 2, 3)) as lead, client(pty) as bus:
+        assert bus.node_config(3) == node_settings(3)
+        sent = bus.set_node_config(3, address=5)
+        request = lead.messages(wire.SetNodeConfig)[-1]
+        assert request.node == 3 and request.config == sent == dataclasses.replace(node_settings(3), address=5)
+        assert bus.node_config(5) == sent  # the lead now reports the unit at its new address
+        with pytest.raises(BusError, match="no node answers at address 3"):
+            bus.node_config(3)
+        sent = bus.set_node_config(2, stall_timeout_ms=0)
+        assert sent == dataclasses.replace(node_settings(2), stall_timeout_ms=0)
+        with pytest.raises(ValueError, match="no node address 7"):
+            bus.node_config(7)
 
 
 def test_stats_on_request(pty):

@@ -7,6 +7,7 @@ another packet spec, read the motor drivers at the instant the host dies)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import queue
@@ -74,7 +75,10 @@ def test_scan_finds_six_nodes(capsys, sim_port):
     assert code == 0
     assert [n["address"] for n in data["nodes"]] == [1, 2, 3, 4, 5, 6]
     assert all(n["present"] and n["firmware"] and n["reset_cause"] == "power_on" for n in data["nodes"])
-    assert data["lead"]["schema_hash"] == wire.SCHEMA_HASH and data["lead"]["bus_baud"] == 2_000_000
+    assert data["lead"]["schema_hash"] == wire.SCHEMA_HASH
+    assert data["lead"]["config"]["bus_baud"] == 2_000_000 and data["lead"]["config"]["enabled_mask"] == 0x3F
+    assert [n["config"]["address"] for n in data["nodes"]] == [1, 2, 3, 4, 5, 6]  # each node's stored settings
+    assert all(n["config"]["command_timeout_ms"] == 200 for n in data["nodes"])
 
 
 @pytest.mark.parametrize("node, motor", [(2, 0), (5, 1)])
@@ -197,11 +201,14 @@ def test_set_address_moves_a_node_to_a_free_address(capsys, inprocess):
     inprocess.call(lambda sim: sim.set_power(6, False))  # address 6 becomes free
     wait_until(lambda: not bus(capsys, "scan", "--port", inprocess.path, *PATIENT, "--json")[1]["nodes"][5]["present"], 3,
                "node 6 to drop out")
+    with BusClient(inprocess.path, handshake_timeout=5) as client:  # a setting of its own, to be kept
+        stored = client.set_node_config(5, stall_timeout_ms=1234, timeout=5)
     code, text, err = bus(capsys, "set-address", "--port", inprocess.path, *PATIENT, "--node", "5", "--to", "6")
     assert code == 0, err
-    assert "node 5 now answers at address 6" in text
+    assert "node 5 now answers at address 6 (every other setting kept)" in text
     code, data, _ = bus(capsys, "scan", "--port", inprocess.path, *PATIENT, "--json")
     assert [n["present"] for n in data["nodes"]] == [True, True, True, True, False, True]
+    assert data["nodes"][5]["config"] == {**dataclasses.asdict(stored), "address": 6}
     assert inprocess.call(lambda sim: sim.node_info(5).address) == 6  # unit 5 keeps its number, not its address
 
 

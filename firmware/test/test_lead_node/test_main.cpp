@@ -93,6 +93,7 @@ struct Rig {
           proto::Pong p;
           p.schema_hash = foreign.count(to) ? proto::kSchemaHash ^ 0x1u : proto::kSchemaHash;
           p.config = node::default_node_config(to);
+          p.config.stall_timeout_ms = static_cast<uint16_t>(1000 + to);  // tells the nodes' settings apart
           replies.push_back({grant_end + reply_delay_us, frame(p, to), 0});
         }
         if (replies.size() > replies_seen) {  // a new reply: it must start after the previous one ended
@@ -128,6 +129,11 @@ struct Rig {
       if (it->header.destination == node && it->as(c)) return c;
     return c;
   }
+  void set_config(const proto::BusConfig& config) {
+    proto::SetConfig msg;
+    msg.config = config;
+    from_host(msg);
+  }
   proto::JointCommands pulses(int16_t duty, uint16_t ms) {
     proto::JointCommands jc;
     for (auto& n : jc.nodes)
@@ -153,8 +159,54 @@ TEST(hello_reply_carries_schema_hash_and_nonce) {
   CHECK_EQ(replies[0].schema_hash, proto::kSchemaHash);
   CHECK_EQ(replies[0].nonce, 0xC0FFEEu);
   CHECK_EQ(replies[0].protocol_version, proto::kProtocolVersion);
-  CHECK_EQ(replies[0].bus_baud, node::kDefaultBaud);
   CHECK(replies[0].reset_cause == proto::ResetCause::kPowerOn);
+  const proto::BusConfig defaults = node::default_bus_config();
+  const proto::BusConfig& c = replies[0].config;
+  CHECK_EQ(c.bus_baud, node::kDefaultBaud);
+  CHECK_EQ(c.cycle_period_us, defaults.cycle_period_us);
+  CHECK_EQ(c.slot_timeout_us, defaults.slot_timeout_us);
+  CHECK_EQ(c.node_command_timeout_ms, defaults.node_command_timeout_ms);
+  CHECK_EQ(c.host_timeout_ms, defaults.host_timeout_ms);
+  CHECK_EQ(c.enabled_mask, defaults.enabled_mask);
+  CHECK_EQ(c.stats_period_ms, defaults.stats_period_ms);
+  CHECK_EQ(c.reprobe_period_ms, defaults.reprobe_period_ms);
+}
+
+TEST(hello_reply_reads_back_the_bus_config_and_each_nodes_stored_settings) {
+  Rig rig;
+  rig.alive = {2, 5};
+  rig.run(20000);
+  proto::BusConfig config = node::default_bus_config();
+  config.cycle_period_us = 5000;
+  config.slot_timeout_us = 321;
+  config.host_timeout_ms = 400;
+  config.stats_period_ms = 0;
+  config.reprobe_period_ms = 250;
+  rig.set_config(config);
+  proto::Hello hello;
+  hello.nonce = 7;
+  rig.from_host(hello);
+  rig.run(100);
+  const auto replies = rig.host_messages<proto::HelloReply>();
+  CHECK_EQ(replies.size(), 1u);
+  const proto::BusConfig& c = replies[0].config;
+  CHECK_EQ(c.cycle_period_us, 5000u);
+  CHECK_EQ(c.slot_timeout_us, 321);
+  CHECK_EQ(c.host_timeout_ms, 400);
+  CHECK_EQ(c.stats_period_ms, 0);
+  CHECK_EQ(c.reprobe_period_ms, 250);
+  CHECK_EQ(c.node_command_timeout_ms, config.node_command_timeout_ms);
+  CHECK_EQ(c.enabled_mask, config.enabled_mask);
+  CHECK_EQ(c.bus_baud, config.bus_baud);
+  for (uint8_t n : {2, 5}) {
+    const proto::NodeInfo& info = replies[0].nodes[n - 1];
+    CHECK(info.present);
+    CHECK_EQ(info.config.address, n);
+    CHECK_EQ(info.config.stall_timeout_ms, 1000 + n);
+    CHECK_EQ(info.config.command_timeout_ms, node::default_node_config(n).command_timeout_ms);
+  }
+  CHECK(!replies[0].nodes[0].present);
+  CHECK(proto::valid(replies[0]));
 }
 
 TEST(probes_each_node_then_polls_the_ones_that_answer_in_order) {
@@ -297,13 +349,13 @@ TEST(estop_latches_until_cleared) {
 
 TEST(set_config_validates_and_applies) {
   Rig rig;
-  proto::SetConfig bad = node::default_bus_config();
+  proto::BusConfig bad = node::default_bus_config();
   bad.bus_baud = 2500000;  // not exact on the Teensy 4 UART clock
-  rig.from_host(bad);
-  proto::SetConfig good = node::default_bus_config();
+  rig.set_config(bad);
+  proto::BusConfig good = node::default_bus_config();
   good.bus_baud = 6000000;
   good.enabled_mask = 0x01;
-  rig.from_host(good);
+  rig.set_config(good);
   rig.run(100);
   auto acks = rig.host_messages<proto::Ack>();
   CHECK_EQ(acks.size(), 2u);
@@ -369,16 +421,16 @@ TEST(disabled_nodes_are_neither_polled_nor_present) {
   rig.alive = {1, 2, 3};
   rig.run(20000);
   CHECK(rig.lead->snapshot(3).present);
-  proto::SetConfig c = node::default_bus_config();
+  proto::BusConfig c = node::default_bus_config();
   c.enabled_mask = 0x03;
-  rig.from_host(c);
+  rig.set_config(c);
   rig.run(1000);
   const size_t before = rig.forward.size();
   rig.run(20000);
   for (size_t i = before; i < rig.forward.size(); ++i) CHECK(rig.forward[i].header.destination != 3);
   CHECK(!rig.lead->snapshot(3).present);
   c.enabled_mask = 0x07;  // enabled again: probed, then polled
-  rig.from_host(c);
+  rig.set_config(c);
   rig.run(20000);
   CHECK(rig.lead->snapshot(3).present);
 }

@@ -13,8 +13,8 @@ using proto::LeadStatus;
 using proto::LogLevel;
 using proto::MotorMode;
 
-proto::SetConfig default_bus_config() {
-  proto::SetConfig c;
+proto::BusConfig default_bus_config() {
+  proto::BusConfig c;
   c.cycle_period_us = 0;
   c.slot_timeout_us = 150;
   c.node_command_timeout_ms = 200;
@@ -128,7 +128,7 @@ void LeadNode::handle_host_frame(uint32_t now) {
     }
     case proto::SetConfig::kType: {
       proto::SetConfig msg;
-      if (host_decoder_.decode(msg)) handle_set_config(msg, h.sequence);
+      if (host_decoder_.decode(msg)) handle_set_config(msg.config, h.sequence);
       break;
     }
     case proto::JointCommands::kType: {
@@ -184,12 +184,12 @@ void LeadNode::handle_host_frame(uint32_t now) {
   }
 }
 
-void LeadNode::handle_set_config(const proto::SetConfig& msg, uint8_t sequence) {
+void LeadNode::handle_set_config(const proto::BusConfig& msg, uint8_t sequence) {
   if (!proto::valid(msg) || !is_supported_baud(msg.bus_baud)) {
     send_ack(proto::SetConfig::kType, sequence, AckResult::kInvalidArgument);
     return;
   }
-  const proto::SetConfig old = config_;
+  const proto::BusConfig old = config_;
   config_ = msg;
   configured_ = true;
   const uint32_t now = last_poll_us_;
@@ -213,9 +213,9 @@ void LeadNode::handle_set_config(const proto::SetConfig& msg, uint8_t sequence) 
   if (msg.node_command_timeout_ms != old.node_command_timeout_ms) {
     for (NodeEntry& e : nodes_) {
       if (e.presence != Presence::kActive || e.config_pending ||
-          e.config.command_timeout_ms == msg.node_command_timeout_ms)
+          e.info.config.command_timeout_ms == msg.node_command_timeout_ms)
         continue;
-      e.pending = e.config;
+      e.pending = e.info.config;
       e.pending.command_timeout_ms = msg.node_command_timeout_ms;
       e.config_pending = true;
       e.config_attempts = 0;
@@ -273,9 +273,7 @@ void LeadNode::send_hello_reply(uint32_t nonce) {
     if (nodes_[n].presence == Presence::kActive) ++r.node_count;
     r.nodes[n] = nodes_[n].info;
   }
-  r.enabled_mask = config_.enabled_mask;
-  r.bus_baud = config_.bus_baud;
-  r.cycle_period_us = config_.cycle_period_us;
+  r.config = config_;
   send_host(r);
 }
 
@@ -659,7 +657,7 @@ bool LeadNode::accept_pong(const Slot& slot, const proto::Pong& pong, uint32_t n
       log(LogLevel::kInfo, slot.node, "node moved from address ", slot.entry, true);
     }
     NodeEntry& e = nodes_[slot.node - 1];
-    e.config = pong.config;
+    e.info.config = pong.config;
     e.presence = Presence::kActive;
     e.have_sequence = false;
     if (ack) send_ack(proto::SetNodeConfig::kType, ack_sequence, AckResult::kOk);
@@ -670,7 +668,7 @@ bool LeadNode::accept_pong(const Slot& slot, const proto::Pong& pong, uint32_t n
   e.info.firmware = pong.firmware;
   e.info.reset_cause = pong.reset_cause;
   e.info.schema_hash = pong.schema_hash;
-  e.config = pong.config;
+  e.info.config = pong.config;
   e.have_sequence = false;
   if (pong.schema_hash != proto::kSchemaHash) {
     if (e.presence != Presence::kForeign) log(LogLevel::kError, slot.node, "node runs another packet spec: not polled");

@@ -42,8 +42,8 @@ struct LeadSettings {
   uint32_t grant_guard_us = 2;
 };
 
-// The bus settings a fresh lead runs on (SET_CONFIG replaces them until reset).
-proto::SetConfig default_bus_config();
+// The bus settings a fresh lead runs on (SET_CONFIG replaces them until reset; HELLO_REPLY reports them).
+proto::BusConfig default_bus_config();
 
 // Diagnostics hook (the simulator's; nullptr on the board): sees every report the lead accepts.
 class LeadObserver {
@@ -73,7 +73,7 @@ class LeadNode {
   // Earliest time poll() has work that no received byte would trigger (for event-driven simulation).
   uint32_t next_due_us() const;
 
-  const proto::SetConfig& bus_config() const { return config_; }
+  const proto::BusConfig& bus_config() const { return config_; }
   uint16_t lead_status() const;
   uint32_t cycles() const { return stats_.cycles; }
   const proto::NodeSnapshot& snapshot(uint8_t node) const { return nodes_[node - 1].snapshot; }
@@ -107,9 +107,8 @@ class LeadNode {
     bool have_sequence = false;
     uint8_t last_sequence = 0;
     proto::NodeSnapshot snapshot{};
-    proto::NodeInfo info{};
+    proto::NodeInfo info{};  // identity and stored settings from the last PONG
     proto::NodeStats stats{};
-    proto::NodeConfigData config{};  // from the last PONG
     // A NODE_CONFIG to deliver (SET_NODE_CONFIG, or a new command timeout from SET_CONFIG).
     bool config_pending = false;
     proto::NodeConfigData pending{};
@@ -120,7 +119,7 @@ class LeadNode {
 
   // host link
   void handle_host_frame(uint32_t now);
-  void handle_set_config(const proto::SetConfig& msg, uint8_t sequence);
+  void handle_set_config(const proto::BusConfig& msg, uint8_t sequence);
   void handle_set_node_config(const proto::SetNodeConfig& msg, uint8_t sequence);
   void send_ack(uint8_t type, uint8_t sequence, proto::AckResult result);
   void send_hello_reply(uint32_t nonce);
@@ -166,7 +165,7 @@ class LeadNode {
   LeadSettings settings_;
   proto::ResetCause reset_cause_;
   LeadObserver* observer_;
-  proto::SetConfig config_;
+  proto::BusConfig config_;
   bool configured_ = false;
 
   proto::FrameDecoder host_decoder_;
