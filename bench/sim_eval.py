@@ -8,16 +8,18 @@
 4. print the table (method x task -> successes / rollouts) as markdown, then one JSON line.
 
     .venv/bin/python bench/sim_eval.py                 # full run, outputs in out/sim_eval/
-    .venv/bin/python bench/sim_eval.py --quick         # smoke run: tiny model, 3-s scenes, < 1 min
+    .venv/bin/python bench/sim_eval.py --quick         # smoke run: tiny model, 2-s scenes, < 1 min
 
 Jobs run as subprocesses, `--jobs` at a time, one torch thread each (two single-threaded processes use
-2 cores far better than one two-threaded process on a shared machine). Finished phases are reused
+2 cores far better than one two-threaded process on a shared machine); with --jobs 1 they run one after
+the other in this process, through the same CLI entry point. Finished phases are reused
 when the output directory already holds them (`--fresh` starts over).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -44,7 +46,7 @@ METHOD_OVERRIDES = {
     "no_rebalancing": ["data.rebalance_ratio=null"],
     "single_camera": ["data.cameras=[0]"],
 }
-QUICK_MODEL = [
+QUICK_MODEL = [  # a model that trains in a second
     "model.emb_dim=32",
     "model.depth=1",
     "model.heads=2",
@@ -54,32 +56,39 @@ QUICK_MODEL = [
     "train.max_steps=2",
     "data.num_workers=0",
     "data.val_fraction=0",
-    "data.only_successful=false",  # 3-s demonstrations never reach the goal
+    "data.only_successful=false",  # 2-s demonstrations never reach the goal
 ]
 SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
 
 
-def panovine(*args: str) -> list[str]:
-    return [sys.executable, "-m", "panovine", *args]
-
-
-def run_logged(command: list[str], log: Path) -> None:
-    """Run one job, its output into `log`; a failure stops the bench with the log's tail."""
+def run_logged(args: list[str], log: Path, in_process: bool) -> None:
+    """Run `panovine ARGS`, its output into `log`: in this process (no interpreter start-up, one job
+    at a time) or as a subprocess; a failure stops the bench with the log's tail."""
     log.parent.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     with log.open("w") as f:
-        done = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT, env=env)
-    if done.returncode != 0:
+        if in_process:
+            from panovine.cli import main as panovine_main
+
+            with contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+                code = panovine_main(args)
+        else:
+            env = {**os.environ, "OMP_NUM_THREADS": "1"}
+            code = subprocess.run([sys.executable, "-m", "panovine", *args], stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+    if code != 0:
         tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
-        raise SystemExit(f"failed ({done.returncode}): {' '.join(command)}\n{tail}")
+        raise SystemExit(f"failed ({code}): panovine {' '.join(args)}\n{tail}")
 
 
 def run_all(jobs: list[tuple[list[str], Path]], parallel: int, label: str) -> float:
     started = time.perf_counter()
     print(f"{label}: {len(jobs)} job(s), {parallel} at a time", flush=True)
-    with ThreadPoolExecutor(max_workers=parallel) as pool:
-        for future in [pool.submit(run_logged, command, log) for command, log in jobs]:
-            future.result()
+    if parallel == 1:
+        for args, log in jobs:
+            run_logged(args, log, in_process=True)
+    else:
+        with ThreadPoolExecutor(max_workers=parallel) as pool:
+            for future in [pool.submit(run_logged, args, log, False) for args, log in jobs]:
+                future.result()
     return time.perf_counter() - started
 
 
@@ -97,21 +106,31 @@ def short_scene(task: str, seconds: float, where: Path) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/sim_eval", help="working directory (default out/sim_eval)")
-    parser.add_argument("--demos", type=int, default=30, help="expert demonstrations per task (default 30)")
+    parser.add_argument("--course-demos", type=int, default=20, help="expert demonstrations of course (default 20)")
+    parser.add_argument("--reach-demos", type=int, default=30, help="expert demonstrations of reach (default 30)")
     parser.add_argument("--seeds", type=int, default=10, help="evaluation rollouts per method and task (default 10)")
     parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: the sim-small preset's)")
     parser.add_argument("--image-size", type=int, default=64, help="recorded view size (default 64)")
-    parser.add_argument("--jobs", type=int, default=2, help="subprocesses at a time (default 2: one per core)")
-    parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 3-s scenes, 2 demos, 1 seed")
+    parser.add_argument("--jobs", type=int, default=None, help="subprocesses at a time (default 2, one per core; --quick: 1, in this process)")
+    parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 2-s scenes, 2 demos, 1 seed, all in this process")
     parser.add_argument("--fresh", action="store_true", help="delete --out first instead of reusing finished phases")
     args = parser.parse_args()
 
+    if args.jobs is None:
+        args.jobs = 1 if args.quick else 2
+    if args.jobs == 1:
+        # In one process, torchvision (through timm) must load before the renderer makes its EGL
+        # context: loading it afterwards segfaults (torchvision 0.29.1 with Mesa's EGL).
+        import panovine.policy.model  # noqa: F401
     out = Path(args.out)
     if args.fresh and out.exists():
         shutil.rmtree(out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
-    demos, seeds, size = (2, 1, 32) if args.quick else (args.demos, args.seeds, args.image_size)
-    scenes = {task: short_scene(task, 3.0, out) for task in TASKS} if args.quick else {task: task for task in TASKS}
+    if args.quick:
+        demos, seeds, size = {"course": 2, "reach": 2}, 1, 32
+    else:
+        demos, seeds, size = {"course": args.course_demos, "reach": args.reach_demos}, args.seeds, args.image_size
+    scenes = {task: short_scene(task, 2.0, out) for task in TASKS} if args.quick else {task: task for task in TASKS}
     train_overrides = list(QUICK_MODEL) if args.quick else []
     if args.epochs is not None:
         train_overrides.append(f"train.epochs={args.epochs}")
@@ -120,12 +139,11 @@ def main() -> None:
 
     # 1. demonstrations
     stores = {task: out / f"{task}.zarr" for task in TASKS}
-    jobs = [
-        (panovine("sim", "collect", "--task", scenes[task], "--episodes", str(demos), "--out", str(stores[task]), "--image-size", str(size), "--no-progress"), out / "logs" / f"collect_{task}.log")
-        for task in TASKS
-        if not stores[task].exists()
-    ]
-    phases["collect_s"] = run_all(jobs, args.jobs, "collect")
+    phases["collect_s"] = 0.0
+    for task in TASKS:  # one task after the other, each spread over the workers
+        if not stores[task].exists():
+            command = ["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(stores[task]), "--size", f"{size}x{size}", "--workers", str(args.jobs)]
+            phases["collect_s"] += run_all([(command, out / "logs" / f"collect_{task}.log")], 1, f"collect {task}")
 
     # 2. training
     trained = sorted({(m, t) for m, t in PAIRS if m != "replay"})
@@ -135,7 +153,7 @@ def main() -> None:
         if (run / "latest" / "config.json").is_file():
             continue
         shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
-        command = panovine("train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress")
+        command = ["train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
         for override in [*METHOD_OVERRIDES[method], *train_overrides]:
             command += ["--set", override]
         jobs.append((command, out / "logs" / f"train_{method}_{task}.log"))
@@ -149,7 +167,7 @@ def main() -> None:
         if result.is_file():
             continue
         source = ["--replay", str(stores[task])] if method == "replay" else [str(runs[(method, task)] / "latest")]
-        command = panovine("eval", *source, "--task", scenes[task], "--seeds", seed_range, "--out", str(result), "--threads", "1", "--no-progress")
+        command = ["eval", *source, "--task", scenes[task], "--seeds", seed_range, "--out", str(result), "--threads", "1", "--no-progress"]
         if method == "replay" and args.quick:
             command += ["--replay-episode", "0"]
         jobs.append((command, out / "logs" / f"eval_{method}_{task}.log"))
@@ -178,7 +196,7 @@ def main() -> None:
     print("\n".join(lines))
     figures = {f"{task}_{method}": reports[(method, task)]["success_rate"] for method, task in PAIRS}
     figures.update({f"{task}_expert_demo_success": sum(e.success for e in expert[task]) / max(1, len(expert[task])) for task in TASKS})
-    figures.update({"rollouts_per_cell": seeds, "demos_per_task": demos, "image_size": size, "quick": args.quick})
+    figures.update({"rollouts_per_cell": seeds, "course_demos": demos["course"], "reach_demos": demos["reach"], "image_size": size, "quick": args.quick})
     figures.update({k: round(v, 1) for k, v in phases.items()})
     figures["wall_s"] = round(time.perf_counter() - started, 1)
     (out / "table.md").write_text("\n".join(lines) + "\n")

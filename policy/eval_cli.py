@@ -66,8 +66,10 @@ def build_controller(args: argparse.Namespace):
         raise CommandError("give either a CHECKPOINT or --replay STORE")
     if args.replay is not None:
         from panovine.episodes import EpisodeStore
+        from panovine.sim.scenes import SceneSpec
 
-        controller = ReplayController.from_store(args.replay, args.replay_episode, args.task)
+        scene = SceneSpec.load(args.task).name  # a scene file's episodes are recorded under its name
+        controller = ReplayController.from_store(args.replay, args.replay_episode, scene)
         return controller, "replay", EpisodeStore(args.replay).meta.image_size, controller.control_hz
     runner = PolicyRunner.from_checkpoint(args.checkpoint, device=args.device, use_ema=not args.no_ema, seed=args.seed)
     controller = PolicyController(runner, args.execute_steps)
