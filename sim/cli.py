@@ -224,7 +224,7 @@ def run_collect(args: argparse.Namespace) -> int:
     finally:
         shutil.rmtree(parts, ignore_errors=True)
     summary = ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items()))
-    print(f"{args.out}: recorded {len(seeds)} {probe.spec.name} episodes (seeds {seeds[0]}..{seeds[-1]}); {summary}")
+    print(f"{args.out}: recorded {len(seeds)} {probe.spec.name} episode(s) (seeds {seeds[0]}..{seeds[-1]}); {summary}")
     return 0
 
 

@@ -40,6 +40,7 @@ _PENETRATION_TOLERANCE = 0.003  # m: contact resolution slop
 _SUPPORT_NORMAL_Z = 0.3  # a surface whose normal points at least this much up can carry the body
 _HANGING_LIMIT = np.deg2rad(80)  # a collapsing span stops once it hangs this steeply
 _LIFTING_ANGLE = np.deg2rad(5)  # a pitch joint bent up more than this carries the span beyond it
+_JOINT_CARRY = 0.2  # m past a lifting joint within which a span's root still hangs from that joint
 _MAX_RIDE_UP = 0.03  # m: deeper than this into a surface, a rotation is blocked instead of riding over
 _BLOCKED_RETRY = 0.2  # s before a blocked joint tries the same way again
 _QUERY_CUTOFF = 0.15  # m: contact queries ignore shapes farther than this beyond the body surface
@@ -84,7 +85,6 @@ class PhysicsConfig:
     min_pressure_kpa: float
     stall_cos: float  # cos of the stall angle
     buckle_threshold: float
-    stall_feed: float
     spool_max_payout_speed: float
     spool_gain: float
     spool_lag: float
@@ -121,7 +121,6 @@ class PhysicsConfig:
             min_pressure_kpa=growth.number("min_pressure_kpa", minimum=0),
             stall_cos=float(np.cos(growth.number("stall_angle_deg", minimum=0, maximum=89) * deg)),
             buckle_threshold=growth.number("buckle_threshold", minimum=0.001),
-            stall_feed=growth.number("stall_feed", minimum=0),
             spool_max_payout_speed=spool.number("max_payout_speed", minimum=0.001),
             spool_gain=spool.number("gain", minimum=0.01),
             spool_lag=spool.number("lag", minimum=0),
@@ -456,9 +455,11 @@ class VinePhysics:
             self.stalled = False
             return
         wanted = min(feed, self.tip_speed_limit() * dt, self.model.body_length - self.length)
-        blocked = wanted > 1e-7 and not self._advance_tip(wanted)
+        if wanted > 1e-7:
+            # Stalled: pushed and got nowhere; it stays stalled (even while a buckle has just taken
+            # up the waiting material) until the tip moves again.
+            self.stalled = not self._advance_tip(wanted)
         waiting = self.payout / 2 - self.slack - self.length
-        self.stalled = blocked and waiting > c.stall_feed
         if waiting > c.buckle_threshold:
             # The base buckles: the waiting material folds up there for good, and the fold goes on
             # to swallow a random share of what the spool pays out next.
@@ -569,8 +570,10 @@ class VinePhysics:
     def _step_droop(self, dt: float) -> None:
         c = self.config
         root, moment = self.cantilever()
-        # Fabric folds under little weight; a span that a pitch joint lifts hangs from its motor.
-        lifting = (self.joint_node == root) & ~self.joint_is_yaw & (self.q > _LIFTING_ANGLE)
+        # Fabric folds under little weight; a span that a pitch joint lifts hangs from its motor
+        # (also while the first nodes past the joint still graze the ground it is lifting them off).
+        after_joint = root - self.joint_node
+        lifting = (after_joint >= 0) & (after_joint * self.ds <= _JOINT_CARRY) & ~self.joint_is_yaw & (self.q > _LIFTING_ANGLE)
         limit = c.joint_moment if np.any(lifting) else c.fabric_moment
         limit *= max(self.pressure_kpa, 1e-3) / c.nominal_pressure_kpa
         if moment <= limit * (0.5 if root == self.collapsing_root else 1.0):

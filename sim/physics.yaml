@@ -13,7 +13,6 @@ growth:
   min_pressure_kpa: 8   # no growth below this
   stall_angle_deg: 25   # a tip meeting a surface within this angle of its normal stalls; beyond it slides
   buckle_threshold: 0.04   # m of paid-out length waiting behind a blocked tip before the base buckles
-  stall_feed: 0.01      # m of waiting material that counts a blocked tip as stalled
 
 spool:
   max_payout_speed: 0.35  # m/s of material (the tip moves at half of it)

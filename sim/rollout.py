@@ -18,6 +18,7 @@ from panovine.sim.robot import SimRobot
 from panovine.sim.task import TaskStatus
 
 CONTROL_HZ = 15.0
+REPLAY_GRACE_S = 10.0  # s a replay holds its last action before it counts as having fallen short
 
 
 @dataclass(frozen=True)
@@ -59,25 +60,29 @@ def run_expert(
     return _result(robot, np.array(actions, np.float32).reshape(-1, 7), time.perf_counter() - start)
 
 
-def replay(robot: SimRobot, actions: np.ndarray, control_hz: float = CONTROL_HZ) -> EpisodeResult:
-    """Send a recorded action sequence open loop, one per control step, then hold the last one until
-    the task ends (success, failure or its time limit)."""
+def replay(robot: SimRobot, actions: np.ndarray, control_hz: float = CONTROL_HZ, grace: float = REPLAY_GRACE_S) -> EpisodeResult:
+    """Send a recorded action sequence open loop, one per control step, then hold the last one for
+    `grace` seconds. An episode still running then has fallen short of its goal (failure
+    "fell_short"): the recorded growth was not enough here, e.g. because the base buckled more."""
     start = time.perf_counter()
     t = robot.now()
     for i in itertools.count():
-        if robot.task_status().done:
+        if robot.task_status().done or i >= len(actions) + grace * control_hz:
             break
         robot.command(PositionAction.from_vector(actions[min(i, len(actions) - 1)]))
         t += 1.0 / control_hz
         robot.wait_until(t)
-    return _result(robot, np.asarray(actions, np.float32), time.perf_counter() - start)
+    status = robot.task_status()
+    if not status.done:
+        status = TaskStatus(True, False, "fell_short", robot.now())
+    return _result(robot, np.asarray(actions, np.float32), time.perf_counter() - start, status)
 
 
-def _result(robot: SimRobot, actions: np.ndarray, wall: float) -> EpisodeResult:
+def _result(robot: SimRobot, actions: np.ndarray, wall: float, status: TaskStatus | None = None) -> EpisodeResult:
     return EpisodeResult(
         task=robot.spec.name,
         seed=robot.seed,
-        status=robot.task_status(),
+        status=status or robot.task_status(),
         actions=actions,
         wall_seconds=wall,
         picks=dict(robot.scene.picks),

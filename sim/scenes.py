@@ -393,14 +393,16 @@ def draw_scene(spec: SceneSpec, rng: np.random.Generator, demonstration: bool = 
     fixed_picks = dict(fixed_picks or {})
     picks = {}
     for name, choice in spec.choices.items():
+        # One uniform draw per choice, used or not, so that forcing an option or holding one out
+        # leaves the rest of the episode as it was.
+        u = rng.random()
         if name in fixed_picks:
             if fixed_picks[name] not in choice.options:
                 raise ModelConfigError(f"{spec.name}: choice {name} has no option {fixed_picks[name]!r}")
             picks[name] = fixed_picks.pop(name)
-            rng.random()  # keep the rest of the draw identical to an unforced episode
             continue
         options = [o for o in choice.options if not (demonstration and o in choice.held_out)]
-        picks[name] = options[int(rng.integers(len(options)))]
+        picks[name] = options[min(int(u * len(options)), len(options) - 1)]
     if fixed_picks:
         raise ModelConfigError(f"{spec.name}: no choice named {next(iter(fixed_picks))!r}")
     offsets = {name: rng.uniform(r[:, 0], r[:, 1]) for name, r in spec.offsets.items()}
