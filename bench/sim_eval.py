@@ -103,13 +103,23 @@ def short_scene(task: str, seconds: float, where: Path) -> str:
     return str(path)
 
 
+def epochs_for(store: Path, overrides: list[str], steps: int) -> int:
+    """Epochs of `store`'s training windows that come closest to `steps` optimiser steps."""
+    from panovine.policy.config import load_config
+    from panovine.policy.dataset import load_policy_data
+
+    config = load_config("sim-small", [*overrides, f"data.store={store}"])
+    per_epoch = max(1, len(load_policy_data(config).train) // config.train.batch_size)
+    return max(1, round(steps / per_epoch))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/sim_eval", help="working directory (default out/sim_eval)")
     parser.add_argument("--course-demos", type=int, default=20, help="expert demonstrations of course (default 20)")
     parser.add_argument("--reach-demos", type=int, default=30, help="expert demonstrations of reach (default 30)")
     parser.add_argument("--seeds", type=int, default=10, help="evaluation rollouts per method and task (default 10)")
-    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: the sim-small preset's)")
+    parser.add_argument("--train-steps", type=int, default=2000, help="optimiser steps per model, turned into epochs of its store (default 2000)")
     parser.add_argument("--image-size", type=int, default=64, help="recorded view size (default 64)")
     parser.add_argument("--jobs", type=int, default=None, help="subprocesses at a time (default 2, one per core; --quick: 1, in this process)")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 2-s scenes, 2 demos, 1 seed, all in this process")
@@ -132,8 +142,6 @@ def main() -> None:
         demos, seeds, size = {"course": args.course_demos, "reach": args.reach_demos}, args.seeds, args.image_size
     scenes = {task: short_scene(task, 2.0, out) for task in TASKS} if args.quick else {task: task for task in TASKS}
     train_overrides = list(QUICK_MODEL) if args.quick else []
-    if args.epochs is not None:
-        train_overrides.append(f"train.epochs={args.epochs}")
     started = time.perf_counter()
     phases: dict[str, float] = {}
 
@@ -154,7 +162,10 @@ def main() -> None:
             continue
         shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
         command = ["train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
-        for override in [*METHOD_OVERRIDES[method], *train_overrides]:
+        overrides = [*METHOD_OVERRIDES[method], *train_overrides]
+        if not args.quick:
+            overrides.append(f"train.epochs={epochs_for(stores[task], overrides, args.train_steps)}")
+        for override in overrides:
             command += ["--set", override]
         jobs.append((command, out / "logs" / f"train_{method}_{task}.log"))
     phases["train_s"] = run_all(jobs, args.jobs, "train")
@@ -196,6 +207,7 @@ def main() -> None:
     print("\n".join(lines))
     figures = {f"{task}_{method}": reports[(method, task)]["success_rate"] for method, task in PAIRS}
     figures.update({f"{task}_expert_demo_success": sum(e.success for e in expert[task]) / max(1, len(expert[task])) for task in TASKS})
+    figures.update({"train_steps": {f"{m}_{t}": json.loads((run / "latest" / "config.json").read_text())["step"] for (m, t), run in runs.items()}})
     figures.update({"rollouts_per_cell": seeds, "course_demos": demos["course"], "reach_demos": demos["reach"], "image_size": size, "quick": args.quick})
     figures.update({k: round(v, 1) for k, v in phases.items()})
     figures["wall_s"] = round(time.perf_counter() - started, 1)
