@@ -242,5 +242,6 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
         replicas_identical = all(torch.equal(every[0], other) for other in every[1:])
         log.write(event="replicas", identical=replicas_identical, checksums=[c.tolist() for c in every])
         dist.barrier()
+        dist.destroy_process_group()
     log.write(event="end", step=step, epoch=completed, train_loss=train_loss, val_loss=val_loss)
     return TrainResult(latest, step, completed, train_loss, val_loss, rate, replicas_identical, policy)
