@@ -21,30 +21,31 @@ joints:
   - {s: 3.15, axis: pitch, limit_deg: 57}
 
 # 19 cameras: one between the base and joint 0, then six after each pair: on both sides of the body
-# (near its equator, where a 60 deg tilt looks out level), four facing distal and two proximal, never
+# (near its equator, where a 60 deg tilt looks out level), a distal pair first so that both sides are
+# watched as soon as a segment comes out, then a proximal pair and a lower distal pair; never
 # underneath (where the body rests on the floor).
 cameras:
   tilt_deg: 60     # optical axis to body axis
   hfov_deg: 70
   mounts:
     - {s: 0.50, facing: distal,   azimuth_deg: 90,   offset: 0.03}
-    - {s: 1.30, facing: distal,   azimuth_deg: 85, offset: 0.03}
-    - {s: 1.43, facing: proximal, azimuth_deg: -85, offset: 0.03}
-    - {s: 1.56, facing: distal,   azimuth_deg: -85, offset: 0.03}
-    - {s: 1.69, facing: proximal, azimuth_deg: 85, offset: 0.03}
-    - {s: 1.82, facing: distal,   azimuth_deg: 110, offset: 0.025}
+    - {s: 1.30, facing: distal,   azimuth_deg: 85,   offset: 0.03}
+    - {s: 1.43, facing: distal,   azimuth_deg: -85,  offset: 0.03}
+    - {s: 1.56, facing: proximal, azimuth_deg: 85,   offset: 0.03}
+    - {s: 1.69, facing: proximal, azimuth_deg: -85,  offset: 0.03}
+    - {s: 1.82, facing: distal,   azimuth_deg: 110,  offset: 0.025}
     - {s: 1.95, facing: distal,   azimuth_deg: -110, offset: 0.025}
-    - {s: 2.30, facing: distal,   azimuth_deg: 85, offset: 0.03}
-    - {s: 2.43, facing: proximal, azimuth_deg: -85, offset: 0.03}
-    - {s: 2.56, facing: distal,   azimuth_deg: -85, offset: 0.03}
-    - {s: 2.69, facing: proximal, azimuth_deg: 85, offset: 0.03}
-    - {s: 2.82, facing: distal,   azimuth_deg: 110, offset: 0.025}
+    - {s: 2.30, facing: distal,   azimuth_deg: 85,   offset: 0.03}
+    - {s: 2.43, facing: distal,   azimuth_deg: -85,  offset: 0.03}
+    - {s: 2.56, facing: proximal, azimuth_deg: 85,   offset: 0.03}
+    - {s: 2.69, facing: proximal, azimuth_deg: -85,  offset: 0.03}
+    - {s: 2.82, facing: distal,   azimuth_deg: 110,  offset: 0.025}
     - {s: 2.95, facing: distal,   azimuth_deg: -110, offset: 0.025}
-    - {s: 3.30, facing: distal,   azimuth_deg: 85, offset: 0.03}
-    - {s: 3.43, facing: proximal, azimuth_deg: -85, offset: 0.03}
-    - {s: 3.56, facing: distal,   azimuth_deg: -85, offset: 0.03}
-    - {s: 3.69, facing: proximal, azimuth_deg: 85, offset: 0.03}
-    - {s: 3.82, facing: distal,   azimuth_deg: 110, offset: 0.025}
+    - {s: 3.30, facing: distal,   azimuth_deg: 85,   offset: 0.03}
+    - {s: 3.43, facing: distal,   azimuth_deg: -85,  offset: 0.03}
+    - {s: 3.56, facing: proximal, azimuth_deg: 85,   offset: 0.03}
+    - {s: 3.69, facing: proximal, azimuth_deg: -85,  offset: 0.03}
+    - {s: 3.82, facing: distal,   azimuth_deg: 110,  offset: 0.025}
     - {s: 3.95, facing: distal,   azimuth_deg: -110, offset: 0.025}
 
 # Local units (one IMU each), before and after each joint pair.

@@ -186,6 +186,7 @@ def run_collect(args: argparse.Namespace) -> int:
     probe = _robot(args, seeds[0], render=False)
     meta = store_meta(probe, args.size)
     try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         writer = EpisodeWriter(args.out, meta)
     except (StoreError, OSError) as err:
         raise CommandError(str(err)) from None

@@ -37,10 +37,11 @@ _RECOVERIES = 3
 
 @dataclass(frozen=True)
 class GrowUntil:
+    """Grow until one condition holds; with none, until the task ends."""
+
     region: Region | None = None
     length: float | None = None
     length_grown: float | None = None
-    done: bool = False
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
             elif step.has("length_grown"):
                 steps.append(GrowUntil(length_grown=step.number("length_grown", minimum=0)))
             elif step.raw("done", False) is True:
-                steps.append(GrowUntil(done=True))
+                steps.append(GrowUntil())
             else:
                 raise step.error(None, "give one of tip_in, length, length_grown, done: true")
         elif kinds[0] == "aim":
@@ -197,7 +198,7 @@ class ScriptedExpert:
             return physics.length >= step.length
         if step.length_grown is not None:
             return physics.length - self._step_length >= step.length_grown
-        return False  # done: grow until the task ends
+        return False  # until the task ends
 
     def _stalled_too_long(self) -> bool:
         if not self.physics.stalled:

@@ -12,9 +12,15 @@ Node frames carry no roll (the body lies on its underside): "left" stays horizon
 turns about the most vertical axis it can and a pitch joint about a horizontal one.
 
 Every change is checked against the scene (the body is a chain of spheres of the body radius): the
-tip slides along a surface it meets obliquely and stalls on one it meets head-on; a rotation that
-would push the body into the scene is cut short (the joint is blocked and its motor winds up, which
-is the joint's compliance). Free objects do not block: they are pushed, tipped and knocked over.
+tip slides along a surface it meets obliquely (along the crease where two meet) and stalls on one it
+meets head-on; a rotation that would push the body into the scene is cut short (the joint is blocked
+and its motor winds up, which is the joint's compliance), except that nodes resting on a surface or
+moving along it ride over it. Free objects do not block: they are pushed, tipped and knocked over.
+
+Droop: the span from the last node resting on something to the tip hangs on that root; once its
+weight moment (length times horizontal lever) passes a limit it kinks down there until it lands or
+hangs. Bare fabric carries little (a ~0.17 m overhang); a pitch joint bent up carries much more, so
+crossing a gap means lifting with a joint near the edge and bending down again over the far side.
 
 Growth: the spool pays out material; the tip advances by half the payout speed at most, limited by
 pressure, tail drag and the friction of bends. Material the tip cannot take waits behind it; past a
@@ -161,7 +167,7 @@ class EpisodeParams:
     max_joint_speed: np.ndarray  # (6,) rad/s
     tip_speed_factor: float
     initial_buckle: float
-    buckle_extra: float
+    buckle_extra: float  # m, the most one buckle swallows beyond the waiting material
     initial_joints: np.ndarray  # (6,) rad
     base_heading: float  # rad, added to the scene's
     base_offset: np.ndarray  # (2,) m
@@ -178,7 +184,7 @@ class EpisodeParams:
             max_joint_speed=config.max_joint_speed.draw(rng, joints),
             tip_speed_factor=float(config.tip_speed_factor.draw(rng)),
             initial_buckle=float(config.initial_buckle.draw(rng)),
-            buckle_extra=float(config.buckle_extra.high),
+            buckle_extra=float(config.buckle_extra.draw(rng)),
             initial_joints=rng.uniform(-config.initial_joint, config.initial_joint, joints),
             base_heading=float(rng.uniform(-config.base_heading, config.base_heading)),
             base_offset=rng.uniform(-config.base_offset, config.base_offset, 2),
@@ -243,9 +249,12 @@ class VinePhysics:
         self.droop = np.zeros(self.max_nodes)  # rad of collapse at each node, for bookkeeping
         self._object_set = ShapeSet([o.shape() for o in objects])
 
-        # Joints: q is the joint angle; the motor drives it through backlash.
-        self.q = np.clip(params.initial_joints, -model.joint_limits, model.joint_limits)
-        self.motor = self.q + rng.uniform(-1, 1, n_joints) * params.backlash
+        # Joints: q is the joint angle; the motor drives it through backlash. Joints still in the tube
+        # start at their initial angles; those already out bend the laid-down body below.
+        initial_joints = np.clip(params.initial_joints, -model.joint_limits, model.joint_limits)
+        hidden = model.joint_s > initial_length
+        self.q = np.where(hidden, initial_joints, 0.0)
+        self.motor = self.q.copy()
         self.motor_speed = np.zeros(n_joints)
         self.joint_mode = "position"
         self.joint_targets = self.q.copy()
@@ -273,6 +282,9 @@ class VinePhysics:
         self.count = 1
         self._update_clearance(np.array([0]))
         self._lay_down_to(initial_length)
+        for j in np.nonzero(~hidden)[0]:  # as far as the ground lets them
+            self.q[j] = self._bend_joint(j, initial_joints[j])
+        self.motor = self.q + rng.uniform(-1, 1, n_joints) * params.backlash
 
     # ----------------------------------------------------------------- state the world can see
     @property

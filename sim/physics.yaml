@@ -12,7 +12,7 @@ growth:
   nominal_pressure_kpa: 20
   min_pressure_kpa: 8   # no growth below this
   stall_angle_deg: 25   # a tip meeting a surface within this angle of its normal stalls; beyond it slides
-  buckle_threshold: 0.04   # m of paid-out length waiting behind a blocked tip before the base buckles
+  buckle_threshold: 0.04   # m of paid-out length waiting behind the tip (blocked, or fed too fast) before the base buckles
 
 spool:
   max_payout_speed: 0.35  # m/s of material (the tip moves at half of it)
@@ -30,7 +30,7 @@ joints:
 droop:
   fabric_moment: 0.015  # about a 0.17 m horizontal overhang
   joint_moment: 0.28    # about a 0.75 m horizontal overhang, from a lifting pitch joint
-  collapse_speed_deg: 90
+  collapse_speed_deg: 90  # per s, while a span kinks down
   support_gap: 0.012    # a node this close above an up-facing surface rests on it
 
 randomization:
@@ -39,7 +39,7 @@ randomization:
   max_joint_speed_deg: [28, 40]
   tip_speed_factor: [0.8, 1.1]
   initial_buckle: [0.0, 0.12]     # the odometer reads this much more than the deployed length
-  buckle_extra: [0.02, 0.10]      # each buckle swallows up to this much more of the following payout
+  buckle_extra: [0.02, 0.10]      # each buckle swallows up to this (per episode) more of the following payout
   initial_joint_deg: 4
   base_heading_deg: 3
   base_offset: 0.02

@@ -47,8 +47,10 @@ def test_collect_records_expert_episodes_into_a_store(tmp_path, capsys):
 
 def test_collect_with_parallel_workers_keeps_seed_order(tmp_path):
     out = tmp_path / "reach.zarr"
-    assert main(["sim", "collect", "--task", "reach", "--episodes", "2", "--workers", "2", "--size", "16x16",
-                 "--out", str(out)]) == 0
+    # In a fresh interpreter, as a user runs it (spawned workers re-import the main module).
+    result = subprocess.run([sys.executable, "-m", "panovine", "sim", "collect", "--task", "reach", "--episodes", "2",
+                             "--workers", "2", "--size", "16x16", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
     assert [e.seed for e in EpisodeStore(out).episodes] == [0, 1]
     assert not list(tmp_path.glob(".reach.zarr.*"))  # the workers' part stores are gone
 

@@ -50,7 +50,7 @@ failures:  # grown past every placement without knocking the object over
 
 expert:
   steps:
-    - grow_until: {length: 1.4}
+    - grow_until: {length: 1.5}
     - aim: {joint: 0, at: [0.0, 0.0, 0.08], varies_with: placement, offset: target}
     - grow_until: {length: 1.75}
     - aim: {joint: 0, at: [0.0, 0.0, 0.08], varies_with: placement, offset: target}
