@@ -128,10 +128,10 @@ def main() -> None:
 
     if args.jobs is None:
         args.jobs = 1 if args.quick else 2
-    if args.jobs == 1:
-        # In one process, torchvision (through timm) must load before the renderer makes its EGL
-        # context: loading it afterwards segfaults (torchvision 0.29.1 with Mesa's EGL).
-        import panovine.policy.model  # noqa: F401
+    # Jobs that run in this process (collection, --jobs 1) may render: torchvision (through timm) must
+    # load before the renderer makes its EGL context, as loading it afterwards segfaults
+    # (torchvision 0.29.1 with Mesa's EGL).
+    import panovine.policy.model  # noqa: F401
     out = Path(args.out)
     if args.fresh and out.exists():
         shutil.rmtree(out)
@@ -149,9 +149,13 @@ def main() -> None:
     stores = {task: out / f"{task}.zarr" for task in TASKS}
     phases["collect_s"] = 0.0
     for task in TASKS:  # one task after the other, each spread over the workers
-        if not stores[task].exists():
-            command = ["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(stores[task]), "--size", f"{size}x{size}", "--workers", str(args.jobs)]
-            phases["collect_s"] += run_all([(command, out / "logs" / f"collect_{task}.log")], 1, f"collect {task}")
+        if stores[task].exists():
+            continue
+        partial = stores[task].with_name(stores[task].name + ".partial")  # renamed once complete
+        shutil.rmtree(partial, ignore_errors=True)
+        command = ["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial), "--size", f"{size}x{size}", "--workers", str(args.jobs)]
+        phases["collect_s"] += run_all([(command, out / "logs" / f"collect_{task}.log")], 1, f"collect {task}")
+        partial.rename(stores[task])
 
     # 2. training
     trained = sorted({(m, t) for m, t in PAIRS if m != "replay"})
