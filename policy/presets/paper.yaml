@@ -1,6 +1,6 @@
 # The paper's policy (BRIEF.md §5): CLIP ViT-B/16 on 19 views at 224x224, DiT 768 x 7, 500 epochs.
 # Needs a GPU. Offline machines: set model.encoder.weights_file to a local copy of the timm weights
-# (open_clip_pytorch_model.bin or model.safetensors of timm/vit_base_patch16_clip_224.openai).
+# (model.safetensors of the Hugging Face repo timm/vit_base_patch16_clip_224.openai).
 model:
   obs_history: 2
   action_horizon: 8
