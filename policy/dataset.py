@@ -19,6 +19,7 @@ use. Samples are uint8; resizing, augmentation and normalisation happen batched 
 
 from __future__ import annotations
 
+import multiprocessing
 from dataclasses import dataclass
 
 import cv2
@@ -160,6 +161,9 @@ class WindowSampler(Sampler[int]):
         return len(self.steering) // self.world_size
 
 
+_WORKER_START = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
 def _worker_init(_: int) -> None:
     # Each worker decodes on one core; the training process owns the rest.
     torch.set_num_threads(1)
@@ -239,6 +243,9 @@ def make_loader(dataset: WindowDataset, batch_size: int, num_workers: int, sampl
         num_workers=num_workers,
         persistent_workers=num_workers > 0,
         worker_init_fn=_worker_init if num_workers > 0 else None,
+        # Not fork: a child forked from a process whose OpenCV thread pool (or zarr's I/O thread) is live
+        # can deadlock on its first call into it. Workers start from a clean server process instead.
+        multiprocessing_context=_WORKER_START if num_workers > 0 else None,
         pin_memory=pin_memory,
         prefetch_factor=4 if num_workers > 0 else None,
     )
