@@ -38,7 +38,7 @@ randomization:
   lag_s: [0.12, 0.35]
   max_joint_speed_deg: [28, 40]
   tip_speed_factor: [0.8, 1.1]
-  initial_buckle: [0.0, 0.12]     # the odometer reads this much more than the deployed length
+  initial_buckle: [0.0, 0.2]      # the odometer reads this much more than the deployed length
   buckle_extra: [0.02, 0.10]      # each buckle swallows up to this (per episode) more of the following payout
   initial_joint_deg: 4
   base_heading_deg: 3

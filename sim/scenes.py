@@ -6,7 +6,8 @@ Randomisation, all of it named in the file:
 - `choices`: each picks one option per episode; an option may mirror (about a plane x = a or y = a)
   or shift the items that say `varies_with: <choice>`, and items may appear only `when: {choice: option}`.
   Options listed under `held_out` are never drawn for demonstrations (e.g. an unseen object kind).
-- `offsets`: named uniform random offsets ([low, high] per axis) that items share with `offset: <name>`.
+- `offsets`: named uniform random offsets ([low, high] per axis) that items share with `offset: <name>`
+  (or a list of names, whose offsets add up).
 - `initial_length` and the base pose jitter (with the robot's own randomisation in physics.yaml).
 """
 
@@ -43,7 +44,7 @@ class Placement:
     it takes, and which options it appears under."""
 
     varies_with: str | None = None
-    offset: str | None = None
+    offsets: tuple[str, ...] = ()
     when: tuple[tuple[str, str], ...] = ()
 
     @classmethod
@@ -51,9 +52,13 @@ class Placement:
         varies_with = fields.raw("varies_with", None)
         if varies_with is not None and varies_with not in choices:
             raise fields.error("varies_with", f"no choice named {varies_with!r}")
-        offset = fields.raw("offset", None)
-        if offset is not None and offset not in offsets:
-            raise fields.error("offset", f"no offset named {offset!r}")
+        names = fields.raw("offset", [])
+        names = [names] if isinstance(names, str) else names
+        if not isinstance(names, list):
+            raise fields.error("offset", f"expected an offset name or a list of them, got {names!r}")
+        for name in names:
+            if name not in offsets:
+                raise fields.error("offset", f"no offset named {name!r}")
         when = []
         if fields.has("when"):
             cond = fields.sub("when")
@@ -65,7 +70,7 @@ class Placement:
                     raise cond.error(name, f"choice {name} has no option {option!r}")
                 when.append((name, option))
             cond.finish()
-        return cls(varies_with, offset, tuple(when))
+        return cls(varies_with, tuple(names), tuple(when))
 
 
 @dataclass(frozen=True)
@@ -353,8 +358,8 @@ class Transform:
 
     def point(self, p: np.ndarray, placement: Placement) -> np.ndarray:
         p = np.asarray(p, float).copy()
-        if placement.offset is not None:
-            p = p + self.offsets[placement.offset]
+        for name in placement.offsets:
+            p = p + self.offsets[name]
         if placement.varies_with is not None:
             option = self.spec.choices[placement.varies_with].options[self.picks[placement.varies_with]]
             if option.mirror_axis is not None:

@@ -46,9 +46,11 @@ def test_the_end_of_the_course_is_mirrored_with_its_post():
         draws.setdefault(scene.picks["end_side"], scene)
     assert set(draws) == {"left", "right"}
     right, left = draws["right"], draws["left"]
+    shift = left.transform.offsets["far"] - right.transform.offsets["far"]  # the far side's own jitter
+    assert shift[0] == 0 and abs(shift[1]) <= 0.1
     for name in ("far_wall", "chute_slope", "exit_sign"):
         a, b = right.element(name).shape, left.element(name).shape
-        assert b.center[0] == pytest.approx(2 * 1.4 - a.center[0]) and b.center[1] == pytest.approx(a.center[1])
+        assert b.center[0] == pytest.approx(2 * 1.4 - a.center[0]) and b.center[1] == pytest.approx(a.center[1] + shift[1])
     # the post stands on the other side of the branch's centre line, beside the free way
     assert (right.objects[0].base_xy[0] - 1.4) * (left.objects[0].base_xy[0] - 1.4) < 0
     # the success region follows the exit
