@@ -189,6 +189,35 @@ def test_dead_node_as_fast_as_possible_the_others_get_faster(host):
     assert [log.text for log in host.messages(P.Log, muted_at) if log.node == 4] == ["node lost: re-probing"]
 
 
+def test_a_node_dying_in_mid_report_costs_the_next_node_nothing(host):
+    # Powered off at phases across its report: the lead reads the next node's answer into the dead node's
+    # slot, gives up on both, and must then wait for that answer to end before granting the retry (else
+    # every later reply of the cycle is read one slot late and the next node misses the cycle).
+    sim = host.sim
+
+    def next_snapshot(step: float) -> P.BusSnapshot:
+        for _ in range(round(0.01 / step)):  # within 10 ms: a cycle takes under 2 ms
+            sim.advance(step)
+            snapshots = [p.message for p in host.pump() if isinstance(p.message, P.BusSnapshot)]
+            if snapshots:
+                return snapshots[-1]
+        raise AssertionError("no BUS_SNAPSHOT within 10 ms")
+
+    for offset_us in range(500, 800, 25):  # node 3's report and the gaps around it
+        for _ in range(150):  # within 1.5 s the node powered on at the end of the last round has rejoined
+            if all(n.present for n in next_snapshot(10e-3).nodes):
+                break
+        else:
+            raise AssertionError("node 3 did not rejoin within 1.5 s")
+        next_snapshot(10e-6)  # a cycle ends: node 3 reports about 0.6 ms into the next one
+        sim.advance(offset_us * 1e-6)
+        sim.set_power(3, False)
+        while (first_without := next_snapshot(20e-6)).nodes[2].present:
+            pass
+        assert [n.present for n in first_without.nodes] == [True, True, False, True, True, True], offset_us
+        sim.set_power(3, True)
+
+
 def test_rebooted_node_rejoins_within_a_second(host):
     sim = host.sim
     sim.set_power(2, False)

@@ -61,6 +61,7 @@ void LeadNode::begin() {
   next_cycle_us_ = now;
   forward_idle_us_ = now;
   return_quiet_us_ = now;
+  last_bus_byte_us_ = now;
   next_pressure_us_ = now;
   next_stats_us_ = now + static_cast<uint32_t>(config_.stats_period_ms) * 1000u;
   hal_.pressure.write_setpoint_counts(0);
@@ -498,7 +499,15 @@ void LeadNode::write_grant(Slot& slot, uint32_t now) {
 uint32_t LeadNode::grant_write_time(const Slot& next) const {
   // The next token must end after the return pair falls quiet (the last reply's predicted last byte),
   // plus two byte times of receiver latency and the guard.
-  return return_quiet_us_ + bytes_us(2) + settings_.grant_guard_us - bytes_us(grant_bytes(next));
+  const uint32_t after_reply = return_quiet_us_ + bytes_us(2) + settings_.grant_guard_us - bytes_us(grant_bytes(next));
+  if (issued_ > 0) return after_reply;  // pipelined behind a reply in progress: its end is predicted
+  // Nothing granted, yet bytes still arrive: the rest of a reply the lead gave up on (its slot timed out
+  // while a node that died mid-report held the front). Grant only once they stop, or this grant's answer
+  // would be read as their tail, and every slot after it one reply late.
+  const uint32_t silence_us = bytes_us(kSilenceBytes);
+  if (last_poll_us_ - last_bus_byte_us_ >= silence_us) return after_reply;
+  const uint32_t silent_at = last_bus_byte_us_ + silence_us;
+  return static_cast<int32_t>(silent_at - after_reply) > 0 ? silent_at : after_reply;
 }
 
 void LeadNode::pump_bus(uint32_t now) {
@@ -520,6 +529,7 @@ void LeadNode::pump_bus(uint32_t now) {
 }
 
 void LeadNode::on_bus_byte(uint8_t byte, uint32_t now) {
+  last_bus_byte_us_ = now;
   if (issued_ == 0) return;  // nobody holds the return pair: noise (or a node stuck driving it)
   Slot& s = slots_[0];
   if (!s.first_byte) {

@@ -62,6 +62,9 @@ class LeadNode {
   static constexpr uint8_t kConfigAttempts = 5;
   static constexpr uint32_t kPressureSamplePeriodUs = 1000;
   static constexpr uint32_t kIdleCyclePeriodUs = 1000;  // cycle rate when there is nobody to poll
+  // The return pair counts as silent after this many byte times without a byte: a frame's bytes come
+  // back to back, and the UART hands them over in pairs (RX watermark 2) or after one idle character.
+  static constexpr size_t kSilenceBytes = 4;
   static constexpr size_t kMaxSlots = 40;  // 2 live cycles x (6 nodes x 3 attempts + 1 probe) = 38
   static constexpr size_t kLogQueue = 8;
 
@@ -200,6 +203,7 @@ class LeadNode {
   uint32_t next_cycle_us_ = 0;
   uint32_t forward_idle_us_ = 0;  // when the forward pair has sent everything written so far
   uint32_t return_quiet_us_ = 0;  // predicted end of the last reply on the return pair
+  uint32_t last_bus_byte_us_ = 0;  // when the return pair last delivered a byte
 
   proto::BusStats stats_{};
   uint32_t next_stats_us_ = 0;
