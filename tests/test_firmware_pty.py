@@ -7,13 +7,15 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 import serial
 
 from panovine import protocol as P
-from panovine.firmware import build_native
+from panovine.firmware import PtyLink, SimBus, build_native, run
+from panovine.firmware.pty_link import MAX_CATCH_UP_S
 
 CLI = [sys.executable, "-c", "import sys; from panovine.cli import main; sys.exit(main())", "firmware-sim"]
 
@@ -60,11 +62,14 @@ def test_handshake_and_snapshots_over_the_pty(firmware_sim):
         assert reply.schema_hash == P.SCHEMA_HASH
         assert reply.nonce == 0x5EED
         received.clear()
-        start = time.monotonic()
-        while time.monotonic() - start < 0.5:
+
+        def snapshots():
             received.extend(decoder.feed(port.read(4096)))
-    snaps = [p.message for p in received if isinstance(p.message, P.BusSnapshot)]
-    assert len(snaps) >= 100  # real-time pacing at ~600 cycles/s; a slow CI machine may lag a little
+            snaps = [p.message for p in received if isinstance(p.message, P.BusSnapshot)]
+            return snaps if len(snaps) >= 100 else None
+
+        # Real-time pacing gives ~600 cycles/s: 100 snapshots in ~0.2 s, later on a loaded machine.
+        snaps = _wait_for(snapshots, 10, "100 BUS_SNAPSHOTs")
     assert all(b.cycle > a.cycle for a, b in zip(snaps, snaps[1:]))
     assert all(node.present for node in snaps[-1].nodes)
     proc.send_signal(signal.SIGTERM)
@@ -125,3 +130,52 @@ def test_a_late_client_is_not_buried_in_stale_snapshots(tmp_path):
     assert reply is not None and reply.nonce == 77
     assert stale_bytes < 64 * 1024  # what a real lead's USB buffer would hold, not seconds of backlog
     assert link.bytes_dropped > 100_000
+
+
+def test_real_time_pacing_after_a_stall_runs_late_instead_of_racing_through_the_backlog():
+    with SimBus(nodes=1, seed=2) as sim, PtyLink(sim) as link:
+        stop = threading.Event()
+        after_stall: list[tuple[float, float]] = []  # (wall, virtual seconds done) once the stall is over
+        stall: dict[str, float] = {}
+
+        def on_step(done: float) -> None:
+            if not stall and done >= 0.05:
+                stall["virtual"] = done
+                time.sleep(0.4)  # the process gets no CPU for 0.4 s
+                stall["wall"] = time.monotonic()
+            elif stall:
+                after_stall.append((time.monotonic(), done))
+                if after_stall[-1][0] - stall["wall"] > 0.2:
+                    stop.set()
+
+        run(link, realtime=True, stop=stop, on_step=on_step)
+    assert after_stall
+    # Virtual time never gets further ahead of the wall clock (since the stall) than the catch-up allowance
+    # plus one catch-up chunk, so the host never sees 0.4 s of bus traffic in one burst.
+    for wall, done in after_stall:
+        assert done - stall["virtual"] <= (wall - stall["wall"]) + MAX_CATCH_UP_S + 0.011
+
+
+def test_a_client_that_reads_late_misses_whole_snapshots_never_parts_of_one():
+    with SimBus(nodes=6, seed=3) as sim, PtyLink(sim) as link:
+        for _ in range(400):  # 0.4 s of snapshots, nobody reading: far more than the terminal and backlog hold
+            sim.advance(1e-3)
+            link.pump()
+        assert link.bytes_dropped > 0
+        fd = os.open(link.device, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            decoder = P.FrameDecoder()
+            packets: list[P.Packet] = []
+            while True:  # drain the terminal and the backlog behind it (pump() refills the terminal at once)
+                link.pump()
+                try:
+                    packets += decoder.feed(os.read(fd, 65536))
+                except BlockingIOError:
+                    break  # nothing left
+        finally:
+            os.close(fd)
+    stats = decoder.stats
+    assert stats.crc_errors == stats.framing_errors == stats.overruns == 0  # no frame was cut
+    cycles = [p.message.cycle for p in packets if isinstance(p.message, P.BusSnapshot)]
+    assert len(cycles) > 50 and cycles[0] == 0
+    assert cycles == sorted(cycles) and len(cycles) < cycles[-1] + 1  # some whole snapshots were dropped

@@ -13,10 +13,16 @@ from typing import Callable
 
 from .native import SimBus
 
-# Lead -> host bytes kept while the terminal is full (no client reading); older ones are dropped, as the
+# Lead -> host bytes kept while the terminal is full (no client reading); older frames are dropped, as the
 # lead drops frames when its USB buffer is full. Small, like that buffer: a client that connects late must
 # not wade through seconds of stale snapshots before the answer to its HELLO.
 MAX_PENDING_TO_HOST = 16 << 10
+# Real-time pacing: how far behind the wall clock the simulation may be and still catch up. A simulation
+# that fell further behind (a loaded machine starved it) resumes real-time pace from where it is instead
+# of racing through the backlog: racing would squeeze that much bus traffic into a burst no real lead
+# sends (overflowing the host's buffers) and stretch the time between host commands in virtual time
+# (tripping the lead's host watchdog although the host kept its pace).
+MAX_CATCH_UP_S = 0.05
 
 
 class PtyLink:
@@ -78,9 +84,18 @@ class PtyLink:
             self.bytes_to_host += n
             del self._pending[:n]
         if len(self._pending) > MAX_PENDING_TO_HOST:
-            drop = len(self._pending) - MAX_PENDING_TO_HOST
-            del self._pending[:drop]
-            self.bytes_dropped += drop
+            self._drop_oldest_frames()
+
+    def _drop_oldest_frames(self) -> None:
+        """Trim the backlog to MAX_PENDING_TO_HOST by whole frames, as the lead drops a frame that does not
+        fit its USB buffer: a client that reads late then misses snapshots, but never gets a spliced one.
+        The backlog's first frame is kept: the terminal may already hold its beginning."""
+        first_end = self._pending.find(0) + 1  # (0: no delimiter yet, so nothing is dropped)
+        cut = self._pending.find(0, first_end + len(self._pending) - MAX_PENDING_TO_HOST - 1) + 1
+        if first_end == 0 or cut <= first_end:
+            return
+        del self._pending[first_end:cut]
+        self.bytes_dropped += cut - first_end
 
     def close(self) -> None:
         if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.device:
@@ -110,8 +125,9 @@ def run(
 ) -> None:
     """Advance `link.sim` until `stop` is set or `duration_s` of virtual time has passed.
 
-    realtime: virtual time follows the wall clock (host input is handled within a millisecond);
-    otherwise as fast as the CPU allows, in `step_s` steps with the pty pumped between them.
+    realtime: virtual time follows the wall clock (host input is handled within a millisecond); after the
+    process was starved it catches up at most MAX_CATCH_UP_S and then runs late. Otherwise as fast as the
+    CPU allows, in `step_s` steps with the pty pumped between them.
     `on_step(virtual_seconds_done)` is called after every step (progress display)."""
     sim = link.sim
     stop = stop or threading.Event()
@@ -128,6 +144,9 @@ def run(
             if lag < step:
                 select.select([link], [], [], step - max(lag, 0.0))  # wake early when the host writes
                 continue
+            if lag > MAX_CATCH_UP_S:
+                start_wall += lag - MAX_CATCH_UP_S  # forgive the rest of the backlog
+                lag = MAX_CATCH_UP_S
             step = min(lag, 10 * step_s)  # catch up in bounded chunks so the pty is pumped often
             if duration_s is not None:
                 step = min(step, duration_s - done)
