@@ -220,7 +220,7 @@ def run_scan(args: argparse.Namespace) -> int:
     with _bus(args) as bus:
         hello = bus.hello
         enabled = enabled_nodes(hello.config)
-        deadline = time.monotonic() + 0.5  # a lead that just booted may still be probing: ask again a while
+        deadline = time.monotonic() + 0.3  # a lead that just booted may still be probing: keep asking a while
         while sum(info.present for info in hello.nodes) < len(enabled) and time.monotonic() < deadline:
             time.sleep(0.1)
             hello = bus.handshake()
@@ -548,11 +548,12 @@ def run_capture(args: argparse.Namespace) -> int:
                     time.sleep(min(0.05, max(0.0, end - time.monotonic())))
             except KeyboardInterrupt:
                 pass  # Ctrl-C is how an open-ended capture ends
-            stats = link.decoder_stats
-            received = link.bytes_received
             lost = not link.connected
     except LinkError as err:
         raise CommandError(str(err)) from None
+    # Counted once the link is closed: its reader may still have been handing bytes to the file till then.
+    stats = link.decoder_stats
+    received = link.bytes_received
     bad = stats.crc_errors + stats.framing_errors + stats.overruns + stats.unknown_types + stats.version_mismatches
     data = {"file": str(args.file), "duration_s": time.monotonic() - start, "bytes_received": received,
             "frames_ok": stats.frames_ok, "frames_bad": bad, "frames_by_type": dict(frames_by_type), "device_lost": lost}

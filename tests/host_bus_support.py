@@ -76,7 +76,10 @@ class Pty:
 class FakeLead:
     """Lead side of a Pty, scripted: answers HELLO with `hello` (or the raw `hello_frame`), ACKs requests
     with `ack_result` (None: never) and, when that is ok, applies SET_CONFIG and SET_NODE_CONFIG to `hello`
-    as the lead would; streams `snapshot_rate` snapshots per second, and records every message the host sent."""
+    as the lead would; streams `snapshot_rate` snapshots per second, and records every message the host sent.
+
+    Its lead clock is virtual: each snapshot's lead_time_us is 1/snapshot_rate after the previous one's, so
+    rates measured on the lead's clock are exact however late a loaded machine runs this thread."""
 
     pty: Pty
     hello: Any = field(default_factory=lambda: wire.HelloReply(schema_hash=wire.SCHEMA_HASH,
@@ -91,7 +94,9 @@ class FakeLead:
         self._decoder = wire.FrameDecoder()
         self._sequence = 0
         self._cycle = 0
+        self._lead_time_us = 0.0
         self._stop = threading.Event()
+        self._streaming_stopped = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -110,6 +115,14 @@ class FakeLead:
             self.sent.append(frame)
             self.pty.write(frame)
 
+    def stop_snapshots(self) -> int:
+        """Stop the stream; returns the last cycle sent, once no other snapshot can follow it."""
+        self.snapshot_rate = 0
+        self._streaming_stopped.clear()
+        if not self._streaming_stopped.wait(5):
+            raise AssertionError("the fake lead's thread did not come round to stop its snapshots")
+        return self._cycle
+
     def messages(self, cls: type) -> list[Any]:
         with self._lock:
             return [p.message for _, p in self.received if isinstance(p.message, cls)]
@@ -127,10 +140,14 @@ class FakeLead:
                 with self._lock:
                     self.received.append((now, packet))
                 self._answer(packet)
-            if self.snapshot_rate and now >= next_snapshot:
+            rate = self.snapshot_rate  # once: a test may set it to 0 at any moment
+            if not rate:
+                self._streaming_stopped.set()
+            elif now >= next_snapshot:
                 self._cycle += 1
-                self.send(wire.BusSnapshot(cycle=self._cycle, lead_time_us=int(now * 1e6) & 0xFFFFFFFF))
-                next_snapshot += 1 / self.snapshot_rate
+                self._lead_time_us += 1e6 / rate
+                self.send(wire.BusSnapshot(cycle=self._cycle, lead_time_us=int(self._lead_time_us) & 0xFFFFFFFF))
+                next_snapshot += 1 / rate
 
     def _apply(self, request: Any) -> None:
         """What the firmware's lead does with an accepted request: its HELLO_REPLY shows the new settings."""

@@ -200,13 +200,14 @@ def test_stats_and_monitor_json(capsys, pty):
         code, out, _ = run(capsys, "stats", "--port", str(pty.path), "--duration", "0.4", "--json")
         assert code == 0
         stats = json.loads(out)
-        assert 150 < stats["cycle_rate_hz"] < 450 and stats["snapshots_lost"] == 0
+        # On the lead's clock (the fake's is exact): however late this machine delivers the snapshots.
+        assert stats["cycle_rate_hz"] == pytest.approx(300, rel=1e-3) and stats["snapshots_lost"] == 0
         assert sum(b["count"] for b in stats["latency"]["bins"]) == stats["snapshots"]
         assert [n["address"] for n in stats["nodes"]] == [1, 2, 3, 4, 5, 6]
-        code, out, _ = run(capsys, "monitor", "--port", str(pty.path), "--duration", "0.35", "--refresh", "10", "--json")
+        code, out, _ = run(capsys, "monitor", "--port", str(pty.path), "--duration", "1", "--refresh", "10", "--json")
         assert code == 0
         states = [json.loads(line) for line in out.splitlines()]
-        assert len(states) >= 3
+        assert len(states) >= 3  # about 10; a loaded machine may oversleep a few refreshes
         assert states[-1]["cycle"] > states[0]["cycle"] and len(states[-1]["nodes"]) == 6
         code, out, _ = run(capsys, "monitor", "--port", str(pty.path), "--duration", "0.2")
         assert code == 0 and "cycles/s" in out and "missing" in out
@@ -218,7 +219,8 @@ def test_stats_and_monitor_json(capsys, pty):
 def test_capture_then_decode_reproduces_the_frames(capsys, pty, tmp_path):
     path = tmp_path / "link.pvcap"
     with FakeLead(pty, hello=six_nodes(), snapshot_rate=400) as lead:
-        code, out, _ = run(capsys, "capture", "--port", str(pty.path), str(path), "--duration", "0.3", "--json")
+        # 1.5 s at 400 snapshots/s: the 50 frames asked for below arrive even on a machine running this slowly.
+        code, out, _ = run(capsys, "capture", "--port", str(pty.path), str(path), "--duration", "1.5", "--json")
         sent = list(lead.sent)
     assert code == 0 and json.loads(out)["frames_ok"] > 50
     capture = decode_capture(path)

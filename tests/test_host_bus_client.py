@@ -244,7 +244,8 @@ def test_a_slow_consumer_loses_the_oldest_snapshots_and_is_told(pty):
         item = bus.next_snapshot(timeout=1)
         assert item.snapshot.cycle > cycles[-1]
         assert item.host_time <= time.monotonic()
-        lead.snapshot_rate = 0
+        last = lead.stop_snapshots()
+        wait_until(lambda: bus.latest.snapshot.cycle == last, 5, "the snapshots already on their way")
         bus.drain_snapshots()
         with pytest.raises(BusTimeout, match="no BUS_SNAPSHOT"):
             bus.next_snapshot(timeout=0.1)
@@ -275,14 +276,33 @@ def test_lead_clock_unwraps_across_the_32_bit_wrap():
 # --- safety ------------------------------------------------------------------------------------------
 
 
+def spy_on_commands(bus: BusClient) -> list[tuple[float, object]]:
+    """(host time, message) of every JOINT_COMMANDS `bus` sends from now on, stamped as it is handed to the
+    link: the receiving end's clock would add its own scheduling delays to the intervals a test checks."""
+    sent: list[tuple[float, object]] = []
+    send = bus.link.send
+
+    def send_and_record(message):
+        now = time.monotonic()
+        sequence = send(message)
+        if isinstance(message, wire.JointCommands):
+            sent.append((now, message))
+        return sequence
+
+    bus.link.send = send_and_record
+    return sent
+
+
 def test_keepalive_repeats_the_last_command_and_never_lengthens_a_pulse(pty):
     with FakeLead(pty) as lead, client(pty, keepalive_period=0.05) as bus:
+        spied = spy_on_commands(bus)
         time.sleep(0.2)
-        assert not lead.messages(wire.JointCommands)  # nothing commanded yet: nothing to keep alive
+        assert not spied  # nothing commanded yet: nothing to keep alive
         bus.send_motor_commands([MotorCommand(2, 1, MotorMode.PWM_PULSE, duty=0.5, pulse_ms=300),
                                  MotorCommand(4, 0, MotorMode.POSITION, target_ticks=1234, max_duty=0.5)])
-        wait_until(lambda: len(lead.messages(wire.JointCommands)) >= 12, 3, "keep-alives")
-        sent = lead.timed(wire.JointCommands)
+        wait_until(lambda: len(lead.messages(wire.JointCommands)) >= 12, 5, "keep-alives")
+        sent = list(spied)
+        assert [m for _, m in sent[:12]] == lead.messages(wire.JointCommands)[:12]  # what the lead got
         first_time = sent[0][0]
         gaps = np.diff([t for t, _ in sent])
         assert np.median(gaps) < 0.1 and gaps.max() < 0.25  # inside the lead's 250 ms host timeout

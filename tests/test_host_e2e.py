@@ -16,7 +16,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -98,8 +97,8 @@ def test_position_mode_reaches_joint_angle_targets_through_the_calibration(sim_p
     target = np.radians([20.0, -15.0, 35.0, 0.0, -30.0, 8.0])
     with BusClient(sim_port, config=config) as client:
         client.send_joint_commands(joints.position(target))
-        reached = client.wait_for_snapshot(
-            lambda item: np.all(np.abs(client.joint_angles(item) - target) < math.radians(0.5)), 4.0)
+        reached = client.wait_for_snapshot(  # (a generous deadline: a loaded machine runs the sim late)
+            lambda item: np.all(np.abs(client.joint_angles(item) - target) < math.radians(0.5)), 20.0)
         ticks = joints.encoder_vector(reached.ticks())
         per_encoder = joints.encoder_angles(ticks)
         assert np.allclose(per_encoder, target[:, None], atol=math.radians(0.5))  # both motors of every joint
@@ -107,7 +106,8 @@ def test_position_mode_reaches_joint_angle_targets_through_the_calibration(sim_p
 
 def test_capture_then_decode_reproduces_the_frames(capsys, sim_port, tmp_path):
     path = tmp_path / "sim.pvcap"
-    code, live, _ = bus(capsys, "capture", "--port", sim_port, *PATIENT, str(path), "--duration", "0.5", "--json")
+    # 2 s at the sim's ~600 cycles/s: the 100 snapshots asked for below arrive even if the sim runs slowly.
+    code, live, _ = bus(capsys, "capture", "--port", sim_port, *PATIENT, str(path), "--duration", "2", "--json")
     assert code == 0 and live["frames_bad"] <= 1  # at most the frame the capture started inside
     capture = decode_capture(path)
     rx = [f for f in capture.frames if f.direction == RX and f.ok]
@@ -182,24 +182,27 @@ def all_motors_stopped(sim) -> tuple[float, bool]:
 
 
 def test_a_killed_node_is_missing_in_stats_within_a_second_and_back_after_restart(capsys, inprocess):
-    with BusClient(inprocess.path, handshake_timeout=3) as client:
-        client.wait_for_snapshot(lambda item: all(item.present()), 3)
+    with BusClient(inprocess.path, handshake_timeout=5) as client:
+        client.wait_for_snapshot(lambda item: all(item.present()), 5)
         inprocess.call(lambda sim: sim.set_power(3, False))
-        killed = time.monotonic()
-        gone = client.wait_for_snapshot(lambda item: not item.present()[2], 1.0)
-        assert gone.host_time - killed < 1.0 and all(gone.present()[k] for k in (0, 1, 3, 4, 5))
+        gone = client.wait_for_snapshot(lambda item: not item.present()[2], 10)  # deadline for a loaded machine
+        # Timed on the lead's (simulated) clock: the node's data age in the first snapshot without it covers
+        # the time since the power-off, which came after that node's last report.
+        assert gone.snapshot.nodes[2].age_us < 1_000_000 and all(gone.present()[k] for k in (0, 1, 3, 4, 5))
     code, data, _ = bus(capsys, "stats", "--port", inprocess.path, *PATIENT, "--duration", "0.3", "--json")
     assert code == 0
     assert [n["present"] for n in data["nodes"]] == [True, True, False, True, True, True]
     assert data["nodes"][2]["present_fraction"] == 0 and data["cycle_rate_hz"] > 250  # the others keep their rate
     inprocess.call(lambda sim: sim.set_power(3, True))
-    code, data, _ = bus(capsys, "stats", "--port", inprocess.path, *PATIENT, "--duration", "1.5", "--json")
+    with BusClient(inprocess.path, handshake_timeout=5) as client:  # it boots and is re-probed: wait for that
+        client.wait_for_snapshot(lambda item: item.present()[2], 10)
+    code, data, _ = bus(capsys, "stats", "--port", inprocess.path, *PATIENT, "--duration", "0.3", "--json")
     assert code == 0 and data["nodes"][2]["present"] and data["nodes"][2]["lead"]["reports_ok"] > 0
 
 
 def test_set_address_moves_a_node_to_a_free_address(capsys, inprocess):
     inprocess.call(lambda sim: sim.set_power(6, False))  # address 6 becomes free
-    wait_until(lambda: not bus(capsys, "scan", "--port", inprocess.path, *PATIENT, "--json")[1]["nodes"][5]["present"], 3,
+    wait_until(lambda: not bus(capsys, "scan", "--port", inprocess.path, *PATIENT, "--json")[1]["nodes"][5]["present"], 15,
                "node 6 to drop out")
     with BusClient(inprocess.path, handshake_timeout=5) as client:  # a setting of its own, to be kept
         stored = client.set_node_config(5, stall_timeout_ms=1234, timeout=5)
@@ -232,6 +235,7 @@ time.sleep(60)
         commanded = inprocess.call(lambda sim: sim.now)
         wait_until(lambda: inprocess.call(lambda sim: sim.now) > commanded + 0.6, 5, "0.6 s of simulated time")
         now, stopped = inprocess.call(all_motors_stopped)
+        assert child.poll() is None, f"the host process died: {child.stdout.read()}"
         assert not stopped  # the keep-alive holds the command long after the host last called
         child.send_signal(signal.SIGKILL)
         child.wait(5)

@@ -253,9 +253,17 @@ def test_watchdog_sends_zero_torque_then_exit_when_the_host_stalls(channel, simu
     try:
         with SpoolMotor(spool_config(channel), CONFIG.growth) as spool:
             spool.enter()
-            drive(spool, 0.3, lambda: spool.set_motor_velocity(10.0))  # fed every 10 ms: no trip
+            last_command = [0.0]
+
+            def feed() -> None:
+                spool.set_motor_velocity(10.0)
+                last_command[0] = time.monotonic()
+
+            drive(spool, 0.3, feed)  # fed every 10 ms: no trip
             assert not spool.watchdog_tripped
-            stalled_at = time.monotonic()
+            # The host loop stopped at its last command (not when this test got round to noticing, which a
+            # loaded machine may delay by the loop's oversleep).
+            stalled_at = last_command[0]
             frames, deadline = [], stalled_at + 3.0
             while time.monotonic() < deadline:  # the host loop has stopped; watch the bus
                 message = observer.recv(timeout=0.05)
