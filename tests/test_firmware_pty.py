@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import termios
 import threading
 import time
 
@@ -156,26 +157,43 @@ def test_real_time_pacing_after_a_stall_runs_late_instead_of_racing_through_the_
         assert done - stall["virtual"] <= (wall - stall["wall"]) + MAX_CATCH_UP_S + 0.011
 
 
+def _late_client_reads(link: PtyLink, flush: bool) -> tuple[P.DecoderStats, list[int]]:
+    """Open the terminal after a while of nobody reading (discarding what it holds if `flush`, as the host
+    library does) and read until the backlog is drained: the decoder's counters and the snapshot cycles."""
+    fd = os.open(link.device, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    decoder = P.FrameDecoder()
+    packets: list[P.Packet] = []
+    try:
+        if flush:
+            termios.tcflush(fd, termios.TCIFLUSH)
+        while True:  # pump() refills the terminal from the backlog at once
+            link.pump()
+            try:
+                packets += decoder.feed(os.read(fd, 65536))
+            except BlockingIOError:
+                break  # nothing left
+    finally:
+        os.close(fd)
+    return decoder.stats, [p.message.cycle for p in packets if isinstance(p.message, P.BusSnapshot)]
+
+
 def test_a_client_that_reads_late_misses_whole_snapshots_never_parts_of_one():
     with SimBus(nodes=6, seed=3) as sim, PtyLink(sim) as link:
-        for _ in range(400):  # 0.4 s of snapshots, nobody reading: far more than the terminal and backlog hold
-            sim.advance(1e-3)
-            link.pump()
-        assert link.bytes_dropped > 0
-        fd = os.open(link.device, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
-        try:
-            decoder = P.FrameDecoder()
-            packets: list[P.Packet] = []
-            while True:  # drain the terminal and the backlog behind it (pump() refills the terminal at once)
+        def nobody_reads() -> None:  # 1.5 s of snapshots: more than the terminal and the backlog hold
+            dropped = link.bytes_dropped
+            for _ in range(1500):
+                sim.advance(1e-3)
                 link.pump()
-                try:
-                    packets += decoder.feed(os.read(fd, 65536))
-                except BlockingIOError:
-                    break  # nothing left
-        finally:
-            os.close(fd)
-    stats = decoder.stats
+            assert link.bytes_dropped > dropped
+
+        nobody_reads()
+        stats, cycles = _late_client_reads(link, flush=False)
+        nobody_reads()
+        fresh, fresh_cycles = _late_client_reads(link, flush=True)
     assert stats.crc_errors == stats.framing_errors == stats.overruns == 0  # no frame was cut
-    cycles = [p.message.cycle for p in packets if isinstance(p.message, P.BusSnapshot)]
     assert len(cycles) > 50 and cycles[0] == 0
     assert cycles == sorted(cycles) and len(cycles) < cycles[-1] + 1  # some whole snapshots were dropped
+    # With the terminal's content discarded, only the frame it held the start of is cut, and what follows
+    # has no gap: the snapshots dropped were all older than the ones kept.
+    assert fresh.crc_errors + fresh.framing_errors <= 1
+    assert len(fresh_cycles) > 50 and fresh_cycles == list(range(fresh_cycles[0], fresh_cycles[0] + len(fresh_cycles)))

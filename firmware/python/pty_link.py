@@ -14,9 +14,11 @@ from typing import Callable
 from .native import SimBus
 
 # Lead -> host bytes kept while the terminal is full (no client reading); older frames are dropped, as the
-# lead drops frames when its USB buffer is full. Small, like that buffer: a client that connects late must
-# not wade through seconds of stale snapshots before the answer to its HELLO.
-MAX_PENDING_TO_HOST = 16 << 10
+# lead drops frames when its USB buffer is full. About what stands between a real lead and a host that
+# stops reading (the lead's USB buffer, then the kernel's tty buffer of the ACM port, tens of KiB): half a
+# second of snapshots at the fastest cycle, so a host that the machine starves that long loses none,
+# while a client that connects late reads well under a second of stale ones before its HELLO's answer.
+MAX_PENDING_TO_HOST = 64 << 10
 # Real-time pacing: how far behind the wall clock the simulation may be and still catch up. A simulation
 # that fell further behind (a loaded machine starved it) resumes real-time pace from where it is instead
 # of racing through the backlog: racing would squeeze that much bus traffic into a burst no real lead
@@ -39,6 +41,7 @@ class PtyLink:
         self.device = os.ttyname(self._slave)
         self.link = Path(link) if link is not None else None
         self._pending = bytearray()
+        self._mid_frame = False  # the terminal holds the beginning of the backlog's first frame
         self.bytes_to_host = 0
         self.bytes_from_host = 0
         self.bytes_dropped = 0
@@ -82,6 +85,8 @@ class PtyLink:
             except (BlockingIOError, OSError):
                 break
             self.bytes_to_host += n
+            if n:
+                self._mid_frame = self._pending[n - 1] != 0
             del self._pending[:n]
         if len(self._pending) > MAX_PENDING_TO_HOST:
             self._drop_oldest_frames()
@@ -89,13 +94,15 @@ class PtyLink:
     def _drop_oldest_frames(self) -> None:
         """Trim the backlog to MAX_PENDING_TO_HOST by whole frames, as the lead drops a frame that does not
         fit its USB buffer: a client that reads late then misses snapshots, but never gets a spliced one.
-        The backlog's first frame is kept: the terminal may already hold its beginning."""
-        first_end = self._pending.find(0) + 1  # (0: no delimiter yet, so nothing is dropped)
-        cut = self._pending.find(0, first_end + len(self._pending) - MAX_PENDING_TO_HOST - 1) + 1
-        if first_end == 0 or cut <= first_end:
+        The rest of a frame whose beginning the terminal already holds is kept."""
+        keep = self._pending.find(0) + 1 if self._mid_frame else 0
+        if self._mid_frame and keep == 0:
+            return  # (no delimiter yet: the frame in progress is all there is)
+        cut = self._pending.find(0, keep + len(self._pending) - MAX_PENDING_TO_HOST - 1) + 1
+        if cut <= keep:
             return
-        del self._pending[first_end:cut]
-        self.bytes_dropped += cut - first_end
+        del self._pending[keep:cut]
+        self.bytes_dropped += cut - keep
 
     def close(self) -> None:
         if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.device:
