@@ -55,7 +55,9 @@ class FrameSource(Protocol):
     names: tuple[str, ...]
     image_size: tuple[int, int]  # (height, width)
 
-    def read(self) -> CameraFrames: ...
+    def read(self) -> CameraFrames:
+        """Every camera's newest frame, in a new array (the caller may write into it); never blocks."""
+        ...
 
     def messages(self) -> tuple[str, ...]:
         """Current problems, one line each (dead cameras)."""
@@ -188,6 +190,12 @@ class CameraReader:
             self._problem = problem
 
 
+def camera_names(cameras: Sequence[CameraConfig], count: int = NUM_CAMERAS) -> tuple[str, ...]:
+    """Names by index: the config's, or camNN for a slot the config leaves out."""
+    by_index = {c.index: c.name for c in cameras}
+    return tuple(by_index.get(i, f"cam{i:02d}") for i in range(count))
+
+
 class CameraArray:
     """All body cameras in index order (camera 0 nearest the base); slots the config leaves out are dead."""
 
@@ -207,7 +215,7 @@ class CameraArray:
         if beyond:
             raise ValueError(f"camera index {beyond[0]} is outside 0..{count - 1}")
         self.image_size = (int(image_size[0]), int(image_size[1]))
-        self.names = tuple(by_index[i].name if i in by_index else f"cam{i:02d}" for i in range(count))
+        self.names = camera_names(cameras, count)
         self.readers: list[CameraReader | None] = [
             CameraReader(by_index[i].name, by_index[i].path, image_size=self.image_size, fps=fps, backend=backend,
                          reopen_interval=reopen_interval, stale_after=stale_after) if i in by_index else None
