@@ -223,7 +223,7 @@ class Joystick:
         try:
             return os.open(self.device, os.O_RDONLY | os.O_NONBLOCK)
         except OSError as err:
-            hint = " (is the F710's USB receiver plugged in and the pad switched on?)" if err.errno == errno.ENOENT else ""
+            hint = ": is the F710's USB receiver plugged in and the pad switched on?" if err.errno == errno.ENOENT else ""
             raise JoystickError(f"cannot open joystick {self.device}: {err.strerror}{hint}") from None
 
     def poll(self) -> TeleopInput:

@@ -38,7 +38,7 @@ import dataclasses
 import enum
 import threading
 import time
-from typing import Protocol
+from typing import Callable, Protocol
 
 import can
 import numpy as np
@@ -118,11 +118,14 @@ def connect(
     can_bus: can.BusABC | None = None,
     handshake_timeout: float = 2.0,
     node_timeout: float = 2.0,
+    prepare: Callable[[BusClient], None] | None = None,
 ) -> tuple[BusClient, SpoolMotor]:
     """The lead at `port` (handshake, then every node a joint uses must answer; a latched e-stop is
     released only with `clear_estop`) and the spool motor (odometer zeroed with `deployed_length` m of
-    body out, then motor mode; on `can_bus`, else the config's CAN interface). Raises RobotError,
-    LinkError, BusError or SpoolError with one line for the user; nothing stays open then."""
+    body out, then motor mode; on `can_bus`, else the config's CAN interface). `prepare(bus)` runs in
+    between, for settings that take a while: once in motor mode the spool needs a command every
+    watchdog timeout. Raises RobotError, LinkError, BusError or SpoolError with one line for the user;
+    nothing stays open then."""
     with contextlib.ExitStack() as undo:
         bus = BusClient(port, config=config, handshake_timeout=handshake_timeout)
         bus.connect()
@@ -140,6 +143,8 @@ def connect(
                 raise RobotError(f"the lead at {port} has its e-stop latched (an earlier Ctrl-C?): check the robot, "
                                  "then start again with --clear-estop")
             bus.clear_estop()
+        if prepare is not None:
+            prepare(bus)
         spool = SpoolMotor(spool_config_at_length(config.spool, deployed_length), config.growth, bus=can_bus)
         undo.callback(spool.close)
         spool.set_zero()
@@ -322,17 +327,17 @@ class HardwareRobot(Robot):
 
     def estop(self) -> None:
         """Latch the lead's e-stop (every joint motor stops) and hold the spool; `clear_estop()` undoes it."""
-        with self._drive:
-            self._mode = _Mode.ESTOP
-            try:
+        try:
+            with self._drive:
+                self._mode = _Mode.ESTOP
                 self.spool.hold()
-            finally:
-                self.bus.estop()
+        finally:  # the lead's ACK is awaited outside the lock: the service thread keeps feeding the spool's watchdog
+            self.bus.estop()
 
     def clear_estop(self) -> None:
         """Release the e-stop; the robot then holds where it is until the next command."""
+        self.bus.clear_estop()
         with self._drive:
-            self.bus.clear_estop()
             self._mode = _Mode.HOLD
             self._hold_here()
             self._drive_once()

@@ -16,9 +16,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "firmware-sim": ("panovine.firmware.cli", "run the native firmware (lead + locals) on a simulated bus behind a pty"),
     "bus": ("panovine.host.bus_cli", "diagnose the robot bus: scan, monitor, jog, stats, capture, decode"),
     "sim": ("panovine.sim.cli", "simulated robot: view cameras, collect expert demonstrations"),
+    "teleop": ("panovine.host.teleop_cli", "drive a robot (real, full-stack or simulated) with the joystick and record demonstrations"),
     "data": ("panovine.data_cli", "inspect demonstration stores: info, video, merge"),
     "train": ("panovine.policy.train_cli", "train the diffusion-transformer policy"),
     "eval": ("panovine.policy.eval_cli", "evaluate a policy checkpoint in closed loop in the simulator"),
+    "deploy": ("panovine.policy.deploy_cli", "run a policy checkpoint on a robot (real, full-stack or simulated) at 5 Hz"),
 }
 
 

@@ -297,16 +297,21 @@ class FullStackRobot(HardwareRobot):
         with contextlib.ExitStack() as undo:
             undo.callback(self._shut_down_world)
             bus, spool = connect(config, self.world.link.device, deployed_length=self.sim.physics.odometer_length,
-                                 handshake_timeout=BOOT_TIMEOUT_S, node_timeout=BOOT_TIMEOUT_S)
+                                 handshake_timeout=BOOT_TIMEOUT_S, node_timeout=BOOT_TIMEOUT_S,
+                                 prepare=lambda bus: self._tune(bus, physics_config))
             undo.callback(spool.close)
             undo.callback(bus.__exit__, None, None, None)
-            for node, settings in local_loop_settings(config, physics_config).items():
-                bus.set_node_config(node, **settings)
-            setpoint = bus.set_pressure(self.sim.physics.pressure_kpa)
-            bus.wait_for_snapshot(lambda s: s.snapshot.pressure_setpoint_mv == setpoint.millivolts, BOOT_TIMEOUT_S)
             super().__init__(config, bus, spool, _RenderedCameras(self.world, camera_names(config.cameras)),
                              clock=self.world, **kwargs)
             undo.pop_all()
+
+    def _tune(self, bus, physics_config: PhysicsConfig) -> None:
+        """The local units' position loops as the simulator's joints want them, and the regulator at the
+        physics' starting pressure (so the world starts without a pressure transient)."""
+        for node, settings in local_loop_settings(bus.config, physics_config).items():
+            bus.set_node_config(node, **settings)
+        setpoint = bus.set_pressure(self.sim.physics.pressure_kpa)
+        bus.wait_for_snapshot(lambda s: s.snapshot.pressure_setpoint_mv == setpoint.millivolts, BOOT_TIMEOUT_S)
 
     # --- the simulator's view (privileged: the scripted expert, tests) -------------------------------
 

@@ -160,5 +160,5 @@ def test_reader_on_a_fifo_maps_written_events_and_zeroes_when_the_device_goes(tm
 
 
 def test_missing_device_is_one_clear_error(tmp_path):
-    with pytest.raises(JoystickError, match=r"cannot open joystick .*js9: No such file or directory \(is the F710's USB receiver"):
+    with pytest.raises(JoystickError, match=r"cannot open joystick .*js9: No such file or directory: is the F710's USB receiver"):
         Joystick(str(tmp_path / "js9"), TeleopMapping(CONFIG, MODEL))

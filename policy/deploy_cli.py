@@ -1,0 +1,158 @@
+"""`panovine deploy`: run a trained policy on a robot, the real one or a simulated one.
+
+    panovine deploy --checkpoint runs/paper/latest --robot real --port /dev/ttyACM0 --config robot.yaml --duration 120
+    panovine deploy --checkpoint runs/course/latest --robot fullstack --task course --seed 1000
+    panovine deploy --checkpoint runs/course/latest --robot sim --task course --json
+
+Every policy tick (5 Hz: the recording rate / the training's frame stride) the loop observes the robot
+and gives `PolicyRunner` the observation; every `--execute-steps` ticks the runner predicts a chunk of
+timestamped absolute targets. Between ticks the loop commands the chunk's targets, interpolated, at the
+recording rate (15 Hz), as the demonstrations were recorded. A control step whose work (observation,
+inference, command) is not done by the time the next one is due is an overrun: the loop does not
+catch up in a burst, it carries on from the current time (and the runner drops targets whose time has
+passed). Ctrl-C e-stops the robot (the real and the full-stack robot latch the lead's e-stop).
+
+At the end it prints the inference latency (mean, 95th percentile, max), the overruns, and on a
+simulated robot the task's verdict; `--json` prints that as one JSON object instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from panovine.cli import CommandError
+from panovine.host.teleop_cli import add_robot_arguments, check_robot_arguments, is_simulated, load_robot_config, open_robot
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.description = ("Run a trained policy on a robot at 5 Hz, commanding its timestamped action chunks at the "
+                          "control rate; reports latency and overruns; Ctrl-C e-stops.")
+    parser.add_argument("--checkpoint", required=True, help="checkpoint directory (RUN/latest from `panovine train`)")
+    add_robot_arguments(parser, frame_size=False)  # the checkpoint's recording size
+    policy = parser.add_argument_group("policy")
+    policy.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds of robot time (default: until the simulated task ends; required on "
+                             "the real robot)")
+    policy.add_argument("--execute-steps", type=int, default=4,
+                        help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default 4)")
+    policy.add_argument("--no-ema", action="store_true", help="use the raw trained weights instead of the EMA average")
+    policy.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
+    policy.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    policy.add_argument("--policy-seed", type=int, default=0, help="seed of the policy's sampling noise (default 0)")
+    policy.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    parser.set_defaults(func=run)
+
+
+@dataclass
+class DeployReport:
+    robot: str
+    steps: int = 0  # control steps commanded
+    policy_ticks: int = 0
+    predictions: int = 0
+    overruns: int = 0
+    duration_s: float = 0.0  # robot time
+    latency_ms_mean: float | None = None
+    latency_ms_p95: float | None = None
+    latency_ms_max: float | None = None
+    verdict: str | None = None  # simulated robots: success / the failure reason / running
+    estopped: bool = False
+
+    def measure(self, latencies_ms: list[float]) -> None:
+        if latencies_ms:
+            self.latency_ms_mean = round(float(np.mean(latencies_ms)), 2)
+            self.latency_ms_p95 = round(float(np.percentile(latencies_ms, 95)), 2)
+            self.latency_ms_max = round(float(np.max(latencies_ms)), 2)
+
+    def text(self) -> str:
+        latency = "no predictions" if self.latency_ms_mean is None else (
+            f"inference {self.latency_ms_mean:.1f} ms mean, {self.latency_ms_p95:.1f} ms p95, {self.latency_ms_max:.1f} ms max")
+        verdict = "" if self.verdict is None else f"; task: {self.verdict}"
+        stopped = "; e-stopped (Ctrl-C)" if self.estopped else ""
+        return (f"deploy on {self.robot}: {self.duration_s:.1f} s, {self.steps} steps, {self.policy_ticks} policy ticks, "
+                f"{self.predictions} predictions, {latency}, {self.overruns} overruns{verdict}{stopped}")
+
+
+def run(args: argparse.Namespace) -> int:
+    check_robot_arguments(args)
+    if args.robot == "real" and args.duration is None:
+        raise CommandError("--duration is required on the real robot (Ctrl-C e-stops earlier)")
+    if args.duration is not None and args.duration <= 0:
+        raise CommandError(f"--duration must be positive, got {args.duration:g}")
+    if args.threads < 1:
+        raise CommandError(f"--threads must be at least 1, got {args.threads}")
+    import torch
+
+    from .evaluation import PolicyController
+    from .model import PolicyError
+    from .runner import PolicyRunner
+
+    torch.set_num_threads(args.threads)
+    config = load_robot_config(args)
+    try:
+        runner = PolicyRunner.from_checkpoint(args.checkpoint, device=args.device, use_ema=not args.no_ema, seed=args.policy_seed)
+        controller = PolicyController(runner, args.execute_steps)
+    except PolicyError as err:
+        raise CommandError(str(err)) from None
+    report = DeployReport(robot=args.robot)
+    # Simulated evaluation draws held-out scene options too, as `panovine eval` does.
+    with open_robot(args, config, size=runner.info.image_size, demonstration=False) as robot:
+        try:
+            deploy(robot, controller, runner.info.control_hz, args.duration, report, progress=not args.json)
+        except PolicyError as err:
+            raise CommandError(str(err)) from None
+        finally:
+            report.measure(runner.latencies_ms)
+    print(json.dumps(asdict(report)) if args.json else report.text())
+    return 130 if report.estopped else 0
+
+
+def deploy(robot, controller, control_hz: float, duration: float | None, report: DeployReport, progress: bool = True) -> None:
+    """The control loop: observe and tick the controller every policy period, command the chunk's targets
+    every control period, until `duration` (robot time) or the simulated task's verdict. Ctrl-C e-stops
+    the robot (`estop()` where it has one, else `stop()`) and ends the loop."""
+    from .model import PolicyError
+
+    controller.reset(robot)
+    period = 1.0 / control_hz
+    ticks_per_policy = max(1, round(controller.period * control_hz))
+    began = start = robot.now()
+    chunk = None
+    total = None if duration is None else round(duration * control_hz)
+    bar = tqdm(total=total, desc=f"deploy {report.robot}", unit="step", disable=not progress, dynamic_ncols=True)
+    try:
+        while duration is None or robot.now() - began < duration - 1e-9:
+            if is_simulated(robot) and robot.task_status().done:
+                break
+            now = robot.now()
+            if report.steps % ticks_per_policy == 0:
+                fresh = controller.tick(robot.observe(), now)
+                report.policy_ticks += 1
+                if fresh is not None:
+                    report.predictions += 1
+                    chunk = fresh if len(fresh) else chunk  # all stale: keep following the last one
+            if chunk is None:
+                raise PolicyError("the policy gave no actions at its first tick")
+            robot.command(chunk.action_at(robot.now()))
+            report.steps += 1
+            due = start + report.steps * period
+            late = robot.now() - due
+            if late > 0:
+                report.overruns += 1
+                start += late  # resume the rhythm from now: no burst of late steps
+                due += late
+            robot.wait_until(due)
+            bar.update()
+    except KeyboardInterrupt:
+        (robot.estop if hasattr(robot, "estop") else robot.stop)()
+        report.estopped = True
+    finally:
+        bar.close()
+        report.duration_s = round(robot.now() - began, 3)
+        if is_simulated(robot):
+            status = robot.task_status()
+            report.verdict = ("success" if status.success else status.failure) if status.done else "running"

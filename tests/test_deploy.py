@@ -1,0 +1,116 @@
+"""`panovine deploy`: a tiny checkpoint (trained here on a synthetic store) runs on the in-process and
+the full-stack simulated robot; Ctrl-C e-stops the full-stack robot's lead; the one-line errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import yaml
+
+from panovine.cli import main
+from panovine.policy.config import load_config
+from panovine.policy.deploy_cli import DeployReport, deploy
+from panovine.policy.evaluation import PolicyController
+from panovine.policy.runner import PolicyRunner
+from panovine.policy.synthetic import write_synthetic_store
+from panovine.policy.training import train
+from panovine.sim.scenes import scene_path
+
+TINY = [
+    "model.emb_dim=32",
+    "model.depth=1",
+    "model.heads=2",
+    "model.encoder.image_size=16",
+    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
+    "train.batch_size=8",
+    "data.num_workers=0",
+    "data.val_fraction=0",
+    "train.epochs=1",
+]
+needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None, reason="the native firmware build needs cmake")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("deploy")
+    store = write_synthetic_store(root / "demo.zarr", episodes=2, frames=24, image_size=(16, 16))
+    return str(train(load_config("sim-small", [*TINY, f"data.store={store}"]), root / "tiny", progress=False).checkpoint)
+
+
+@pytest.fixture(scope="module")
+def short_course(tmp_path_factory):
+    spec = yaml.safe_load(scene_path("course").read_text())
+    spec["time_limit"] = 2
+    path = tmp_path_factory.mktemp("scene") / "short_course.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return str(path)
+
+
+def run_deploy(capsys, *argv: str) -> tuple[int, dict | str, str]:
+    code = main(["deploy", *argv])
+    out, err = capsys.readouterr()
+    return code, (json.loads(out) if "--json" in argv and code in (0, 130) else out), err
+
+
+def test_deploy_on_the_simulated_robot_until_the_task_ends(capsys, checkpoint, short_course):
+    code, report, err = run_deploy(capsys, "--checkpoint", checkpoint, "--robot", "sim", "--task", short_course, "--json")
+    assert code == 0, err
+    assert report["verdict"] == "timeout" and report["duration_s"] == pytest.approx(2.0, abs=0.1)
+    assert 29 <= report["steps"] <= 31  # 15 Hz
+    assert report["policy_ticks"] == pytest.approx(report["steps"] / 3, abs=1)  # 5 Hz
+    assert report["predictions"] == pytest.approx(report["policy_ticks"] / 4, abs=1)  # every 4 ticks
+    assert report["overruns"] == 0  # virtual time waits for the policy
+    assert 0 < report["latency_ms_mean"] <= report["latency_ms_p95"] <= report["latency_ms_max"]
+
+
+@needs_cmake
+def test_deploy_on_the_full_stack_robot_for_a_duration(capsys, checkpoint, short_course):
+    code, out, err = run_deploy(capsys, "--checkpoint", checkpoint, "--robot", "fullstack", "--task", short_course,
+                                "--duration", "1.2", "--execute-steps", "2")
+    assert code == 0, err
+    assert out.startswith("deploy on fullstack: 1.2 s, ") and "overruns" in out and "task: running" in out
+
+
+@needs_cmake
+def test_ctrl_c_estops_the_full_stack_robot(checkpoint, short_course):
+    from panovine.sim.fullstack import FullStackRobot
+
+    class InterruptedRobot(FullStackRobot):
+        """Ctrl-C arrives while the loop waits for its 6th control step."""
+
+        waits = 0
+
+        def wait_until(self, t: float) -> None:
+            self.waits += 1
+            if self.waits == 6:
+                raise KeyboardInterrupt
+            super().wait_until(t)
+
+    runner = PolicyRunner.from_checkpoint(checkpoint)
+    report = DeployReport(robot="fullstack")
+    with InterruptedRobot(task=short_course, seed=0, image_size=(16, 16)) as robot:
+        deploy(robot, PolicyController(runner), runner.info.control_hz, None, report, progress=False)
+        assert report.estopped and report.steps == 6
+        t = robot.now()
+        robot.world.wait_until(t + 0.2)  # a few bus cycles for the lead's flag to come back
+        assert robot.status().estopped  # latched in the lead's firmware
+        with pytest.raises(Exception, match="e-stopped"):
+            robot.command(runner.step(robot.observe()).action_at(robot.now()))
+    assert robot.motors_stopped_at_close
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--robot", "real"], "--duration is required on the real robot"),
+    (["--robot", "sim", "--duration", "-1"], "--duration must be positive"),
+    (["--robot", "sim", "--can", "can1"], "--can applies to --robot real only"),
+])
+def test_one_line_errors(capsys, checkpoint, argv, message):
+    code, _, err = run_deploy(capsys, "--checkpoint", checkpoint, *argv)
+    assert code == 1 and err.startswith("panovine deploy: error: ") and message in err and err.count("\n") == 1
+
+
+def test_a_directory_that_is_no_checkpoint_is_one_line(capsys, tmp_path):
+    code, _, err = run_deploy(capsys, "--checkpoint", str(tmp_path), "--robot", "sim")
+    assert code == 1 and f"{tmp_path}: not a checkpoint directory" in err
