@@ -34,7 +34,10 @@ import numpy as np
 from tqdm import tqdm
 
 from panovine.cli import CommandError
-from panovine.host.robot import HardwareRobot
+from panovine.host.bus_client import BusError
+from panovine.host.robot import HardwareRobot, RobotError
+from panovine.host.serial_link import LinkError
+from panovine.host.spool import SpoolError
 from panovine.robot import PositionAction, RateAction, Robot
 
 CONTROL_HZ = 15.0
@@ -42,6 +45,7 @@ ROBOTS = ("real", "fullstack", "sim")
 DEFAULT_PORT = "/dev/ttyACM0"
 DEFAULT_SIM_SIZE = (96, 96)
 DEFAULT_JOYSTICK = "/dev/input/js0"
+ROBOT_ERRORS = (RobotError, LinkError, BusError, SpoolError)  # a robot that cannot go on: one line, no traceback
 
 
 # --- choosing and opening a robot (shared with `panovine deploy`) ---------------------------------------
@@ -102,10 +106,6 @@ def check_robot_arguments(args: argparse.Namespace) -> None:
 def open_robot(args: argparse.Namespace, config, size: tuple[int, int] | None = None, seed: int | None = None,
                demonstration: bool = True) -> Robot:
     """The robot `args` chooses, connected; `size` overrides --size. Every failure is a CommandError."""
-    from panovine.host.bus_client import BusError
-    from panovine.host.robot import RobotError
-    from panovine.host.serial_link import LinkError
-    from panovine.host.spool import SpoolError
     from panovine.robot_model import ModelConfigError
 
     check_robot_arguments(args)
@@ -132,7 +132,7 @@ def open_robot(args: argparse.Namespace, config, size: tuple[int, int] | None = 
 
         return SimRobot(task=args.task, seed=seed, image_size=size or DEFAULT_SIM_SIZE, render_backend=args.backend,
                         demonstration=demonstration, robot_model=_model(config))
-    except (RobotError, LinkError, BusError, SpoolError, ModelConfigError) as err:
+    except (*ROBOT_ERRORS, ModelConfigError) as err:
         raise CommandError(str(err)) from None
 
 
@@ -216,6 +216,9 @@ def run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:  # the robot has stopped (leaving its block); the writer is still open
             session.interrupted()
             return 130
+        except ROBOT_ERRORS as err:
+            session.stopped_by(err)
+            raise CommandError(f"the robot stopped: {err}") from None
     session.summary()
     return 0
 
@@ -362,6 +365,10 @@ class _Session:
 
     def interrupted(self) -> None:
         self._discard("interrupted")
+        self.summary()
+
+    def stopped_by(self, error: Exception) -> None:
+        self._discard(f"robot failure ({type(error).__name__})")
         self.summary()
 
     def summary(self) -> None:

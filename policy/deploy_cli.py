@@ -26,7 +26,14 @@ import numpy as np
 from tqdm import tqdm
 
 from panovine.cli import CommandError
-from panovine.host.teleop_cli import add_robot_arguments, check_robot_arguments, is_simulated, load_robot_config, open_robot
+from panovine.host.teleop_cli import (
+    ROBOT_ERRORS,
+    add_robot_arguments,
+    check_robot_arguments,
+    is_simulated,
+    load_robot_config,
+    open_robot,
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -105,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
             deploy(robot, controller, runner.info.control_hz, args.duration, report, progress=not args.json)
         except PolicyError as err:
             raise CommandError(str(err)) from None
+        except ROBOT_ERRORS as err:  # leaving the block stops what can still be stopped
+            raise CommandError(f"the robot stopped after {report.steps} steps: {err}") from None
         finally:
             report.measure(runner.latencies_ms)
     print(json.dumps(asdict(report)) if args.json else report.text())

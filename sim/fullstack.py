@@ -68,6 +68,9 @@ ADC_FULL_SCALE_VOLTS, ADC_MAX_COUNTS = 3.3, 4095
 REGULATOR_TIME_CONSTANT_S = 0.3  # the pressure regulator settles in about a second
 FIRMWARE_STEP_S = 1e-3  # the firmware simulation advances in these steps; encoder volts follow each
 BOOT_TIMEOUT_S = 20.0  # wall s for the simulated lead and nodes to boot and answer (a loaded machine)
+# The lead's default cycles as fast as the wire allows (some 600 snapshots/s for 6 nodes at 2 Mbaud);
+# 250 Hz is far beyond what 15 Hz control needs and saves most of the host's decoding on a shared machine.
+BUS_CYCLE_US = 4000
 CLOSE_SETTLE_S = 0.5  # virtual s the world keeps running after close, for the stop to reach the motors
 
 
@@ -93,6 +96,7 @@ class _World:
         self._angles_from = self.physics.q.copy()  # encoder interpolation over the current physics step
         self._angles_to = self.physics.q.copy()
         self.encoder_angles = self.physics.q.copy()  # the joint angles the simulated encoders read now
+        self._angles_sent = np.full(len(self._motors), np.nan)  # what the encoder volts say (NaN: not set yet)
         self._started_at: float | None = None  # firmware time at the episode's t = 0
         self._start_length = 0.0
         self._start_shaft = 0.0
@@ -198,11 +202,14 @@ class _World:
             self.firmware.set_imu_quaternion(unit, *map(float, quat))
 
     def _set_encoders(self, angles: np.ndarray) -> None:
-        for joint, angle, motors in zip(self.config.joints, angles, self._motors):
-            table_ticks = joint.encoder_to_angle.inverse(float(angle))
-            for node, channel, sign in motors:
+        """Encoder volts for these joint angles; only joints that moved (most hold still most of the time,
+        and each volts update is a call into the simulation)."""
+        for j in np.flatnonzero(angles != self._angles_sent):
+            table_ticks = self.config.joints[j].encoder_to_angle.inverse(float(angles[j]))
+            for node, channel, sign in self._motors[j]:
                 counts = (sign * table_ticks) % ENCODER_COUNTS_PER_TURN
                 self.firmware.set_encoder_volts(node, channel, counts / ADC_MAX_COUNTS * ADC_FULL_SCALE_VOLTS)
+        self._angles_sent = angles.copy()
 
     def _set_pressure_feedback(self) -> None:
         self.firmware.set_pressure_feedback_volts(self.config.pressure.monitor_volts_to_kpa.inverse(self.physics.pressure_kpa))
@@ -306,8 +313,10 @@ class FullStackRobot(HardwareRobot):
             undo.pop_all()
 
     def _tune(self, bus, physics_config: PhysicsConfig) -> None:
-        """The local units' position loops as the simulator's joints want them, and the regulator at the
-        physics' starting pressure (so the world starts without a pressure transient)."""
+        """The bus cycle at BUS_CYCLE_US, the local units' position loops as the simulator's joints want
+        them, and the regulator at the physics' starting pressure (so the world starts without a
+        pressure transient)."""
+        bus.set_config(cycle_period_us=BUS_CYCLE_US)
         for node, settings in local_loop_settings(bus.config, physics_config).items():
             bus.set_node_config(node, **settings)
         setpoint = bus.set_pressure(self.sim.physics.pressure_kpa)

@@ -176,3 +176,12 @@ def test_leaving_the_block_brakes_every_motor_and_releases_the_spool(lead, confi
     assert not spool.watchdog_tripped
     with pytest.raises(Exception, match="not in motor mode"):
         spool.set_growth_velocity(0.01)
+
+
+def test_status_names_a_node_that_drops_out(lead, config):
+    with HardwareRobot.open(config, lead.path, deployed_length=START_LENGTH, **PATIENT) as robot:
+        lead.call(lambda sim: sim.set_power(3, False))
+        wait_until(lambda: "node 3 does not answer" in robot.status().messages, 5, "node 3 missing in the status")
+        assert not robot.status().ok
+        lead.call(lambda sim: sim.set_power(3, True))
+        wait_until(lambda: robot.status().ok, 10, "node 3 back")
