@@ -1,7 +1,7 @@
 """Teleoperation joystick: a Logitech F710 read through Linux's joystick API (`/dev/input/jsN`).
 
     with Joystick("/dev/input/js0", TeleopMapping(config, model)) as pad:
-        command = pad.poll()        # TeleopInput: RateAction, active segment, pressure steps, episode end
+        command = pad.poll()        # TeleopInput: RateAction, active segment, pressure steps, START/BACK
 
 The device delivers 8-byte `struct js_event` records (linux/joystick.h): u32 time in ms, s16 value,
 u8 type (1 button, 2 axis, | 0x80 for the initial state the driver reports on open), u8 number. Axes
@@ -10,7 +10,8 @@ run -32767..32767, y positive downwards; buttons are 0/1.
 Mapping (BRIEF.md section 2): RT / LT select the next / previous segment (joint pair 0..2, clamped);
 the right stick drives that segment's two joints (x: the yaw joint, pushing right turns right; y: the
 pitch joint, pushing up lifts), the left stick's y the growth (up grows, down retracts); X lowers and A
-raises the pressure by one step; START ends the episode as a success, BACK as a failure. Stick values
+raises the pressure by one step; START and BACK presses are passed on (teleop: begin or end an episode
+as a success, end it as a failure). Stick values
 within the dead zone count as zero and the rest is rescaled to reach full scale at the stop; full
 deflection is the robot config's rate limit of that joint and its growth speed limit.
 
@@ -116,7 +117,8 @@ class TeleopInput:
     rates: RateAction
     segment: int  # active joint pair, 0 nearest the base
     pressure_steps: int  # A presses minus X presses since the last poll
-    end: str | None  # "success" (START) or "failure" (BACK) pressed since the last poll; else None
+    start: bool  # START pressed since the last poll
+    back: bool  # BACK pressed since the last poll
     connected: bool
 
 
@@ -149,7 +151,7 @@ class TeleopMapping:
         self._axes: dict[int, int] = {}
         self._held: set[str] = set()  # triggers held down now
         self._pressure_steps = 0
-        self._end: str | None = None
+        self._start = self._back = False
         self.connected = True
 
     def feed(self, event: JsEvent) -> None:
@@ -171,9 +173,9 @@ class TeleopMapping:
             elif event.number == lay.x:
                 self._pressure_steps -= 1
             elif event.number == lay.start:
-                self._end = self._end or "success"
+                self._start = True
             elif event.number == lay.back:
-                self._end = self._end or "failure"
+                self._back = True
 
     def _trigger(self, name: str, step: int, pressed: bool, released: bool, initial: bool) -> None:
         if pressed and name not in self._held:
@@ -202,8 +204,8 @@ class TeleopMapping:
         rates[pitch] = -self.axis(lay.right_y) * self.max_rates[pitch]  # stick up (negative y) lifts
         growth = -self.axis(lay.left_y) * self.max_growth
         out = TeleopInput(RateAction(growth_velocity=growth, joint_rates=rates), self.segment, self._pressure_steps,
-                          self._end, self.connected)
-        self._pressure_steps, self._end = 0, None
+                          self._start, self._back, self.connected)
+        self._pressure_steps, self._start, self._back = 0, False, False
         return out
 
 

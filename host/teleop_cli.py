@@ -299,19 +299,21 @@ class _Session:
                     self._discard("--duration reached")
                     return False
                 obs = robot.observe()
+                end = None  # "success" or "failure": the operator ends the episode being recorded
                 if expert is not None:
                     with privileged(robot):
                         action = recorded = expert.act()
-                    end = None
                 else:
                     command = joystick.poll()
-                    action, end = command.rates, command.end
+                    action = command.rates
                     if command.pressure_steps:
                         kpa = self.pressure.step(kpa, command.pressure_steps).kpa
                         robot.set_pressure(kpa)
-                    if end == "success" and self.recording is None and self.writer is not None:
+                    if self.recording is not None:
+                        end = "success" if command.start else "failure" if command.back else None
+                    elif command.start and self.writer is not None:
                         self._begin(robot, seed)
-                        setpoint, end = SetpointIntegrator(self.config, obs.proprio.vector()), None
+                        setpoint = SetpointIntegrator(self.config, obs.proprio.vector())
                     recorded = setpoint.advance(command.rates, 1.0 / CONTROL_HZ) if setpoint is not None else None
                 robot.command(action)
                 if self.recording is not None:

@@ -131,7 +131,8 @@ class _World:
         with self._clock:
             while self._time < t - 1e-9:
                 if self.error is not None or not self._thread.is_alive():
-                    raise RobotError(f"the full-stack simulation stopped: {self.error!r}")
+                    why = "it was closed" if self.error is None else f"{type(self.error).__name__}: {self.error}"
+                    raise RobotError(f"the full-stack simulation stopped ({why})")
                 self._clock.wait(0.5)
 
     def stop(self) -> None:

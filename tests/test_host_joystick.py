@@ -101,18 +101,20 @@ def test_trigger_has_hysteresis():
     assert m.take().segment == 2
 
 
-def test_left_stick_grows_and_buttons_step_pressure_and_end_episodes():
+def test_left_stick_grows_and_buttons_step_pressure_and_are_reported():
     m = TeleopMapping(CONFIG, MODEL)
     feed(m, axis(XINPUT.left_y, -32767), press(XINPUT.a), press(XINPUT.a), press(XINPUT.x))
     out = m.take()
     assert out.rates.growth_velocity == pytest.approx(0.10)
-    assert out.pressure_steps == 1 and out.end is None
+    assert out.pressure_steps == 1 and not out.start and not out.back
     assert m.take().pressure_steps == 0  # counted once
     feed(m, axis(XINPUT.left_y, 32767), press(XINPUT.back))
     out = m.take()
-    assert out.rates.growth_velocity == pytest.approx(-0.10) and out.end == "failure"
-    feed(m, press(XINPUT.start), press(XINPUT.back))
-    assert m.take().end == "success"  # the first end pressed wins
+    assert out.rates.growth_velocity == pytest.approx(-0.10) and out.back and not out.start
+    feed(m, press(XINPUT.start))
+    out = m.take()
+    assert out.start and not out.back
+    assert not m.take().start  # reported once
     feed(m, axis(XINPUT.left_y, 3000))  # within the dead zone
     assert m.take().rates.growth_velocity == 0.0
 
@@ -122,7 +124,7 @@ def test_initial_state_events_set_positions_but_press_nothing():
     feed(m, button(XINPUT.start, True, init=True), button(XINPUT.a, True, init=True),
          axis(XINPUT.rt.number, 32767, init=True), axis(XINPUT.left_y, -32767, init=True))
     out = m.take()
-    assert out.end is None and out.pressure_steps == 0 and out.segment == 0
+    assert not out.start and out.pressure_steps == 0 and out.segment == 0
     assert out.rates.growth_velocity == pytest.approx(0.10)
     feed(m, axis(XINPUT.rt.number, 20000))  # still the same press of RT
     assert m.take().segment == 0

@@ -84,17 +84,21 @@ def press(number: int) -> bytes:
 
 
 class Operator(threading.Thread):
-    """Writes the joystick's events into a FIFO on a schedule of (seconds from start, bytes, or a callable)."""
+    """Writes the joystick's events into a FIFO on a schedule of (seconds, bytes or a callable), counted
+    from the moment teleop's store exists (the robot is up and the loop about to start)."""
 
-    def __init__(self, path, script):
+    def __init__(self, path, store, script):
         super().__init__(daemon=True)
-        self.path, self.script = path, script
+        self.path, self.store, self.script = path, store, script
 
     def run(self) -> None:
         fd = os.open(self.path, os.O_WRONLY)  # waits for teleop to open the "device"
-        start = time.monotonic()
         try:
             os.write(fd, js(JS_EVENT_AXIS, XINPUT.left_y, 0, init=True) + js(JS_EVENT_BUTTON, XINPUT.start, 0, init=True))
+            deadline = time.monotonic() + 60
+            while not (self.store / "zarr.json").exists() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            start = time.monotonic()
             for at, what in self.script:
                 time.sleep(max(0.0, start + at - time.monotonic()))
                 what() if callable(what) else os.write(fd, what)
@@ -107,8 +111,8 @@ def test_joystick_recording_records_the_integrated_setpoint(capsys, tmp_path):
     fifo = tmp_path / "js0"
     os.mkfifo(fifo)
     grow = js(JS_EVENT_AXIS, XINPUT.left_y, -32767)
-    Operator(fifo, [(0.3, press(XINPUT.start) + grow), (1.5, press(XINPUT.start))]).start()
     store_path = tmp_path / "joystick.zarr"
+    Operator(fifo, store_path, [(0.3, press(XINPUT.start) + grow), (1.5, press(XINPUT.start))]).start()
     code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo), "--size", "16x16",
                             "--record", str(store_path), "--duration", "2.5")
     assert code == 0, err
@@ -132,9 +136,9 @@ def test_ctrl_c_keeps_finished_episodes_only(capsys, tmp_path):
     fifo = tmp_path / "js0"
     os.mkfifo(fifo)
     interrupt = lambda: os.kill(os.getpid(), signal.SIGINT)  # noqa: E731  (what Ctrl-C sends)
-    Operator(fifo, [(0.3, press(XINPUT.start)), (0.8, press(XINPUT.back)),  # one failure, kept
-                    (1.0, press(XINPUT.start)), (1.6, interrupt)]).start()  # one cut short, dropped
     store_path = tmp_path / "interrupted.zarr"
+    Operator(fifo, store_path, [(0.3, press(XINPUT.start)), (0.8, press(XINPUT.back)),  # one failure, kept
+                                (1.0, press(XINPUT.start)), (1.6, interrupt)]).start()  # one cut short, dropped
     code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo), "--size", "16x16",
                             "--record", str(store_path), "--duration", "20")
     assert code == 130
