@@ -128,10 +128,11 @@ def test_a_rate_command_without_a_successor_times_out_into_holding(lead, config)
     with HardwareRobot.open(config, lead.path, deployed_length=START_LENGTH, rate_timeout=0.3, **PATIENT) as robot:
         robot.command(RateAction(growth_velocity=0.08))
         wait_until(lambda: "no rate command for 0.3 s: holding" in robot.status().messages, 5, "the rate timeout")
+        time.sleep(0.3)  # the spool decelerates (its simulation runs on the wall clock, late on a loaded machine)
         held = robot.observe().proprio.base_length
         assert held > START_LENGTH + 0.01
         time.sleep(0.5)
-        assert robot.observe().proprio.base_length == pytest.approx(held, abs=0.003)
+        assert robot.observe().proprio.base_length == pytest.approx(held, abs=0.002)
 
 
 def test_estop_latches_in_the_lead_blocks_commands_and_clears(lead, config):
