@@ -374,17 +374,16 @@ class HardwareRobot(Robot):
             if mode is _Mode.RATE and time.monotonic() - self._rates_at > self.rate_timeout:
                 self._mode = mode = _Mode.HOLD
                 self._hold_here()
-                self._fault = None
                 self._growth_message = f"no rate command for {self.rate_timeout:g} s: holding"
             if mode is _Mode.ESTOP:
                 self.spool.hold()
                 return
+            # The spool first: a bus write that blocks (a lead that stops reading) must not starve its watchdog.
             if mode is _Mode.RATE:
-                self._send_joints(self.joints.rates(self._rates.joint_rates, self._current_angles()))
                 growth = self.spool.set_growth_velocity(self._rates.growth_velocity)
                 self._growth_message = growth.message()
+                self._send_joints(self.joints.rates(self._rates.joint_rates, self._current_angles()))
                 return
-            self._send_joints(self.joints.position(self._joint_targets))
             if mode is _Mode.POSITION:
                 error = self._length_target - self.spool.state().deployed_length
                 limit = self.config.growth.max_speed
@@ -393,6 +392,7 @@ class HardwareRobot(Robot):
                 self._growth_message = growth.message()
             else:
                 self.spool.hold()
+            self._send_joints(self.joints.position(self._joint_targets))
 
     def _send_joints(self, commands: JointCommands) -> None:
         self.bus.send_joint_commands(commands)

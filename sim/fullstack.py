@@ -71,6 +71,10 @@ BOOT_TIMEOUT_S = 20.0  # wall s for the simulated lead and nodes to boot and ans
 # The lead's default cycles as fast as the wire allows (some 600 snapshots/s for 6 nodes at 2 Mbaud);
 # 250 Hz is far beyond what 15 Hz control needs and saves most of the host's decoding on a shared machine.
 BUS_CYCLE_US = 4000
+# The spool driver's watchdog counts wall-clock time, the simulated motor virtual time: a machine that
+# starves this process for a moment stalls both, yet the watchdog would see a silent host. Trips under
+# load would be artefacts of the simulation, so it gets a second (the real robot keeps its config's).
+SPOOL_WATCHDOG_S = 1.0
 CLOSE_SETTLE_S = 0.5  # virtual s the world keeps running after close, for the stop to reach the motors
 
 
@@ -295,7 +299,8 @@ class FullStackRobot(HardwareRobot):
         config = config or load_example()
         channel = can_channel or f"panovine-fullstack-{uuid.uuid4().hex[:8]}"
         config = dataclasses.replace(config, spool=dataclasses.replace(
-            config.spool, can=CanConfig("virtual", channel, config.spool.can.bitrate)))
+            config.spool, can=CanConfig("virtual", channel, config.spool.can.bitrate),
+            watchdog_timeout=max(config.spool.watchdog_timeout, SPOOL_WATCHDOG_S)))
         physics_config = straight_at_power_up(PhysicsConfig.load())
         self.sim = SimRobot(task=task, seed=seed, image_size=image_size, render=render, render_backend=render_backend,
                             demonstration=demonstration, picks=picks, robot_model=RobotModel.load(config.robot_model_path),

@@ -39,10 +39,12 @@ def lead(tmp_path):
 
 @pytest.fixture
 def config():
-    """The example robot with its spool on a fresh virtual CAN channel, served by a simulated AK80-9."""
+    """The example robot with its spool on a fresh virtual CAN channel, served by a simulated AK80-9. The
+    spool's watchdog (tested in test_host_spool) gets a second: two loaded cores can starve this process."""
     base = load_example()
     channel = f"test-robot-{uuid.uuid4().hex[:8]}"
-    spool = dataclasses.replace(base.spool, can=dataclasses.replace(base.spool.can, interface="virtual", channel=channel))
+    spool = dataclasses.replace(base.spool, can=dataclasses.replace(base.spool.can, interface="virtual", channel=channel),
+                                watchdog_timeout=1.0)
     bus = can.Bus(interface="virtual", channel=channel)
     motor = SimulatedAK80(motor_id=spool.motor_id, reply_id=spool.reply_id, limits=spool.limits).serve(bus)
     yield dataclasses.replace(base, spool=spool)

@@ -62,7 +62,7 @@ def test_expert_recording_on_the_full_stack_robot(capsys, tmp_path, short_course
     store_path = tmp_path / "fullstack.zarr"
     code, out, err = teleop(capsys, "--robot", "fullstack", "--task", short_course, "--script", "expert",
                             "--size", "24x24", "--record", str(store_path))
-    assert code == 0, err
+    assert code == 0, err[-300:]  # (the progress bar before it)
     store = EpisodeStore(store_path)
     (episode,) = store.episodes
     assert episode.info == {"robot": "fullstack", "failure": "timeout"}
