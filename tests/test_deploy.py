@@ -16,6 +16,7 @@ from panovine.policy.evaluation import PolicyController
 from panovine.policy.runner import PolicyRunner
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
+from panovine.robot import PositionAction
 from panovine.sim.scenes import scene_path
 
 TINY = [
@@ -97,7 +98,7 @@ def test_ctrl_c_estops_the_full_stack_robot(checkpoint, short_course):
         robot.world.wait_until(t + 0.2)  # a few bus cycles for the lead's flag to come back
         assert robot.status().estopped  # latched in the lead's firmware
         with pytest.raises(Exception, match="e-stopped"):
-            robot.command(runner.step(robot.observe()).action_at(robot.now()))
+            robot.command(PositionAction.from_vector(robot.observe().proprio.vector()))
     assert robot.motors_stopped_at_close
 
 

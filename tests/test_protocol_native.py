@@ -130,7 +130,10 @@ def test_fuzz_the_cpp_frame_decoder(tmp_path):
     corpus.mkdir()
     for i, msg in enumerate(protocol.example_messages()):
         (corpus / f"seed{i}").write_bytes(protocol.encode(msg, sequence=i) * 2)
-    result = subprocess.run([str(exe), str(corpus), f"-max_total_time={FUZZ_SECONDS}", "-timeout=5", "-rss_limit_mb=1024",
+    result = subprocess.run([str(exe), str(corpus), f"-max_total_time={FUZZ_SECONDS}", "-timeout=5",
+                             # The decoder never allocates; an ASan process's RSS depends on the host's page
+                             # policy (CI once hit 1.5 GB in its first second), so bound allocations, not RSS.
+                             "-rss_limit_mb=0", "-malloc_limit_mb=64",
                              "-print_final_stats=1"], capture_output=True, text=True, timeout=FUZZ_SECONDS + 120)
     tail = result.stderr[-3000:]
     assert result.returncode == 0, f"fuzzer found a failure:\n{tail}"
