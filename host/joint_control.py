@@ -2,7 +2,8 @@
 
 Each joint has two antagonistic motors (primary, antagonist) with an encoder each. A motor's `sign`
 relates its encoder ticks to the joint table's ticks, and positive duty moves its ticks up, so the same
-sign turns a joint command into both motors' commands. Limits are enforced here, on the host, as well as
+sign turns a joint command into both motors' commands (a rate is flipped once more where the table's
+angle falls as its ticks rise, as the authors' table does). Limits are enforced here, on the host, as well as
 in the firmware: out-of-range requests are clamped and reported in `JointCommands.limited`.
 
 The bus client maps each `MotorCommand` onto the protocol's JOINT_COMMANDS entry for (node, channel).
@@ -100,6 +101,8 @@ class JointController:
             if applied != requested:
                 limited.append(LimitEvent(i, joint.name, "rate", requested, applied, reason))
             duty = applied / joint.rate_at_full_duty  # within max_duty: the config guarantees it
+            if not joint.encoder_to_angle.increasing:
+                duty = -duty  # positive duty raises the table's ticks, which lowers the angle here
             motors += [self._pulse(m, m.sign * duty) for m in joint.motors]
         return JointCommands(tuple(motors), tuple(limited))
 

@@ -114,9 +114,6 @@ def test_scripted_expert_drives_the_full_stack_robot():
         assert robot.status().ok, robot.status().messages
 
 
-@pytest.mark.xfail(strict=True, reason="JointController.rates drives a joint whose table falls with the ticks (the "
-                                       "authors' table) the wrong way: positive duty raises the ticks, which lowers "
-                                       "the angle (host/joint_control.py, reported to its owner)")
 def test_rate_commands_move_a_joint_the_way_they_ask():
     from panovine.sim.fullstack import FullStackRobot
 

@@ -54,10 +54,35 @@ def test_reported_ticks_of_a_reached_target_give_back_the_angles(degrees):
 def test_rates_become_signed_pulses(control):
     out = control.rates(np.radians([10, 0, -5, 0, 0, 0]), np.zeros(6))
     assert out.limited == ()
-    assert out.motors[0] == MotorCommand(1, 0, MotorMode.PWM_PULSE, duty=pytest.approx(0.25), pulse_ms=100)
-    assert out.motors[1].duty == pytest.approx(-0.25)
-    assert out.motors[4].duty == pytest.approx(-0.125) and out.motors[5].duty == pytest.approx(0.125)
+    # The authors' table lowers the angle as the ticks rise, so a positive rate drives the primary's ticks down.
+    assert out.motors[0] == MotorCommand(1, 0, MotorMode.PWM_PULSE, duty=pytest.approx(-0.25), pulse_ms=100)
+    assert out.motors[1].duty == pytest.approx(0.25)
+    assert out.motors[4].duty == pytest.approx(0.125) and out.motors[5].duty == pytest.approx(-0.125)
     assert out.motors[2].mode is MotorMode.BRAKE  # zero rate holds the joint
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(["authors", "rising"]), st.integers(0, 5), st.floats(-50, 50), st.sampled_from([-10.0, 10.0]))
+def test_a_rate_drives_every_motor_toward_the_position_target_of_a_step_that_way(table, joint, degrees, rate_deg):
+    config = CONFIG if table == "authors" else rising_table_config()
+    control = JointController(config)
+    angles = np.zeros(6)
+    angles[joint] = np.radians(degrees)
+    rates = np.zeros(6)
+    rates[joint] = np.radians(rate_deg)
+    stepped = angles + rates * 0.1
+    here, there = control.position(angles).motors, control.position(stepped).motors
+    pulses = control.rates(rates, angles).motors
+    for k in (2 * joint, 2 * joint + 1):
+        assert np.sign(pulses[k].duty) == np.sign(there[k].target_ticks - here[k].target_ticks)
+
+
+def rising_table_config() -> RobotConfig:
+    """The example config with every joint's table flipped so its angle rises with the ticks."""
+    data = yaml.safe_load(EXAMPLE_CONFIG.read_text())
+    table = data["templates"]["authors_table"]  # one object: every joint's YAML alias points at it
+    table["x"], table["y"] = [-v for v in table["x"][::-1]], table["y"][::-1]
+    return RobotConfig.from_mapping(data)
 
 
 def test_rates_are_limited_in_speed_and_at_the_joint_limits(control):
@@ -66,9 +91,9 @@ def test_rates_are_limited_in_speed_and_at_the_joint_limits(control):
     events = {e.joint: e for e in out.limited}
     assert set(events) == {0, 1, 3}
     assert events[0].reason == "rate limit" and events[0].applied == pytest.approx(np.radians(20))
-    assert out.motors[0].duty == pytest.approx(0.5) and abs(out.motors[0].duty) <= CONFIG.joints[0].max_duty
+    assert out.motors[0].duty == pytest.approx(-0.5) and abs(out.motors[0].duty) <= CONFIG.joints[0].max_duty
     assert events[1].reason == "at joint limit" and out.motors[2].mode is MotorMode.BRAKE
-    assert out.motors[4].duty == pytest.approx(-0.125)  # moving away from the limit is allowed
+    assert out.motors[4].duty == pytest.approx(0.125)  # moving away from the limit is allowed
     assert events[3].reason == "at joint limit" and out.motors[6].mode is MotorMode.BRAKE
 
 
