@@ -29,7 +29,6 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import yaml
 
 TASKS = ("course", "reach")
 # (method, task) pairs of the paper's tables; replay needs no training.
@@ -92,17 +91,6 @@ def run_all(jobs: list[tuple[list[str], Path]], parallel: int, label: str) -> fl
     return time.perf_counter() - started
 
 
-def short_scene(task: str, seconds: float, where: Path) -> str:
-    """A copy of `task`'s scene with a shorter time limit (quick mode)."""
-    from panovine.sim.scenes import scene_path
-
-    spec = yaml.safe_load(scene_path(task).read_text())
-    spec["time_limit"] = seconds
-    path = where / f"{task}_short.yaml"
-    path.write_text(yaml.safe_dump(spec, sort_keys=False))
-    return str(path)
-
-
 def epochs_for(store: Path, overrides: list[str], steps: int) -> int:
     """Epochs of `store`'s training windows that come closest to `steps` optimiser steps."""
     from panovine.policy.config import load_config
@@ -140,7 +128,12 @@ def main() -> None:
         demos, seeds, size = {"course": 2, "reach": 2}, 1, 32
     else:
         demos, seeds, size = {"course": args.course_demos, "reach": args.reach_demos}, args.seeds, args.image_size
-    scenes = {task: short_scene(task, 2.0, out) for task in TASKS} if args.quick else {task: task for task in TASKS}
+    if args.quick:
+        from panovine.sim.scenes import write_scene_with_time_limit
+
+        scenes = {task: str(write_scene_with_time_limit(task, 2.0, out)) for task in TASKS}
+    else:
+        scenes = {task: task for task in TASKS}
     train_overrides = list(QUICK_MODEL) if args.quick else []
     started = time.perf_counter()
     phases: dict[str, float] = {}

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from panovine.robot_model import ModelConfigError, YamlFields, load_yaml
 from panovine.sim.geometry import SHAPE_KINDS, Shape, rotation_from_euler_deg
@@ -35,6 +36,15 @@ def scene_path(name: str) -> Path:
     path = SCENES_DIR / f"{name}.yaml"
     if not path.exists():
         raise ModelConfigError(f"no scene named {name!r} (known: {', '.join(scene_names())})")
+    return path
+
+
+def write_scene_with_time_limit(name: str, seconds: float, directory: Path) -> Path:
+    """A copy of scene `name` in `directory` with another time limit: short smoke runs and tests."""
+    spec = yaml.safe_load(scene_path(name).read_text())
+    spec["time_limit"] = seconds
+    path = Path(directory) / f"{name}_{seconds:g}s.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
     return path
 
 

@@ -7,7 +7,6 @@ import json
 import shutil
 
 import pytest
-import yaml
 
 from panovine.cli import main
 from panovine.policy.config import load_config
@@ -17,19 +16,10 @@ from panovine.policy.runner import PolicyRunner
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
 from panovine.robot import PositionAction
-from panovine.sim.scenes import scene_path
+from panovine.sim.scenes import write_scene_with_time_limit
+from policy_support import TINY_MODEL, TINY_TRAINING
 
-TINY = [
-    "model.emb_dim=32",
-    "model.depth=1",
-    "model.heads=2",
-    "model.encoder.image_size=16",
-    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
-    "train.batch_size=8",
-    "data.num_workers=0",
-    "data.val_fraction=0",
-    "train.epochs=1",
-]
+TINY = [*TINY_MODEL, *TINY_TRAINING, "data.val_fraction=0", "train.epochs=1"]
 needs_cmake = pytest.mark.skipif(shutil.which("cmake") is None, reason="the native firmware build needs cmake")
 
 
@@ -42,11 +32,7 @@ def checkpoint(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def short_course(tmp_path_factory):
-    spec = yaml.safe_load(scene_path("course").read_text())
-    spec["time_limit"] = 2
-    path = tmp_path_factory.mktemp("scene") / "short_course.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return str(path)
+    return str(write_scene_with_time_limit("course", 2, tmp_path_factory.mktemp("scene")))
 
 
 def run_deploy(capsys, *argv: str) -> tuple[int, dict | str, str]:
@@ -68,10 +54,19 @@ def test_deploy_on_the_simulated_robot_until_the_task_ends(capsys, checkpoint, s
 
 @needs_cmake
 def test_deploy_on_the_full_stack_robot_for_a_duration(capsys, checkpoint, short_course):
-    code, out, err = run_deploy(capsys, "--checkpoint", checkpoint, "--robot", "fullstack", "--task", short_course,
-                                "--duration", "1.2", "--execute-steps", "2")
+    code, report, err = run_deploy(capsys, "--checkpoint", checkpoint, "--robot", "fullstack", "--task", short_course,
+                                   "--duration", "1.2", "--execute-steps", "2", "--json")
     assert code == 0, err
-    assert out.startswith("deploy on fullstack: 1.2 s, ") and "overruns" in out and "task: running" in out
+    # Real time: the loop ends at the first step due after 1.2 s, later by however late that step ran.
+    assert 1.2 <= report["duration_s"] < 2.2 and report["steps"] <= 18
+    assert report["verdict"] == "running" and report["predictions"] >= 1
+
+
+def test_the_report_reads_as_one_line():
+    report = DeployReport("fullstack", steps=18, policy_ticks=6, predictions=3, overruns=1, duration_s=1.234, verdict="running")
+    report.measure([10.0, 20.0, 30.0])
+    assert report.text() == ("deploy on fullstack: 1.2 s, 18 steps, 6 policy ticks, 3 predictions, "
+                             "inference 20.0 ms mean, 29.0 ms p95, 30.0 ms max, 1 overruns; task: running")
 
 
 @needs_cmake

@@ -8,7 +8,6 @@ import json
 import cv2
 import numpy as np
 import pytest
-import yaml
 
 from panovine.cli import CommandError, main
 from panovine.policy.eval_cli import parse_seeds
@@ -17,29 +16,15 @@ from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
 from panovine.policy.config import load_config
 from panovine.sim.robot import SimRobot
-from panovine.sim.scenes import scene_path
+from panovine.sim.scenes import write_scene_with_time_limit
+from policy_support import TINY_MODEL, TINY_TRAINING
 
-TINY = [
-    "model.emb_dim=32",
-    "model.depth=1",
-    "model.heads=2",
-    "model.encoder.image_size=16",
-    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
-    "train.batch_size=8",
-    "data.num_workers=0",
-    "data.val_fraction=0",
-    "train.epochs=1",
-]
+TINY = [*TINY_MODEL, *TINY_TRAINING, "data.val_fraction=0", "train.epochs=1"]
 
 
 @pytest.fixture(scope="module")
 def short_course(tmp_path_factory):
-    """The course scene with a 3 s time limit."""
-    spec = yaml.safe_load(scene_path("course").read_text())
-    spec["time_limit"] = 3
-    path = tmp_path_factory.mktemp("scene") / "short_course.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return str(path)
+    return str(write_scene_with_time_limit("course", 3, tmp_path_factory.mktemp("scene")))
 
 
 @pytest.fixture(scope="module")

@@ -17,18 +17,11 @@ from panovine.policy.config import ConfigError, PolicyConfig, config_from_plain,
 from panovine.policy.ema import EMA, ema_decay
 from panovine.policy.model import DiffusionPolicy, PolicyError, inference_timesteps
 from panovine.policy.optim import lr_factor, make_optimizer, set_learning_rates
-
-TINY = [
-    "model.emb_dim=32",
-    "model.depth=1",
-    "model.heads=2",
-    "model.encoder.image_size=16",
-    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
-]
+from policy_support import TINY_MODEL
 
 
 def tiny_config(*extra: str) -> PolicyConfig:
-    return load_config("sim-small", [*TINY, *extra])
+    return load_config("sim-small", [*TINY_MODEL, *extra])
 
 
 def random_batch(batch=2, cameras=19, size=24, seed=0):

@@ -14,15 +14,9 @@ from panovine.policy.model import DiffusionPolicy
 from panovine.policy.runner import ActionChunk, PolicyRunner
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.robot import Observation, Proprio
+from policy_support import TINY_MODEL
 
-TINY = [
-    "model.emb_dim=32",
-    "model.depth=1",
-    "model.heads=2",
-    "model.encoder.image_size=16",
-    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
-    "data.val_fraction=0",
-]
+TINY = [*TINY_MODEL, "data.val_fraction=0"]
 
 
 @pytest.fixture(scope="module")

@@ -16,18 +16,9 @@ from panovine.policy.checkpoint import load_policy, read_info
 from panovine.policy.config import load_config
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
+from policy_support import TINY_MODEL, TINY_TRAINING
 
-TINY = [
-    "model.emb_dim=32",
-    "model.depth=1",
-    "model.heads=2",
-    "model.encoder.image_size=16",
-    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
-    "train.batch_size=8",
-    "train.warmup_steps=2",
-    "data.num_workers=0",
-    "data.val_fraction=0.34",
-]
+TINY = [*TINY_MODEL, *TINY_TRAINING, "train.warmup_steps=2", "data.val_fraction=0.34"]
 
 
 @pytest.fixture(scope="module")

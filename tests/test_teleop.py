@@ -12,7 +12,6 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 from panovine.cli import main
 from panovine.episodes import EpisodeStore
@@ -20,18 +19,14 @@ from panovine.host.joystick import JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT
 from panovine.host.teleop_cli import SetpointIntegrator
 from panovine.host.config import load_example
 from panovine.robot import RateAction
-from panovine.sim.scenes import scene_path
+from panovine.sim.scenes import write_scene_with_time_limit
 
 STEP = 1 / 15
 
 
 @pytest.fixture(scope="module")
 def short_course(tmp_path_factory):
-    spec = yaml.safe_load(scene_path("course").read_text())
-    spec["time_limit"] = 3
-    path = tmp_path_factory.mktemp("scene") / "short_course.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return str(path)
+    return str(write_scene_with_time_limit("course", 3, tmp_path_factory.mktemp("scene")))
 
 
 def teleop(capsys, *argv: str) -> tuple[int, str, str]:
