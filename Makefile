@@ -8,7 +8,7 @@ BIN    := $(VENV)/bin
 APT_PACKAGES := build-essential cmake clang libclang-rt-14-dev gcc-arm-none-eabi libnewlib-arm-none-eabi \
                 libstdc++-arm-none-eabi-newlib libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
 
-.PHONY: setup system-deps demo test clean
+.PHONY: setup system-deps demo demo-bus test clean
 
 setup: system-deps $(VENV)/.installed
 
@@ -31,9 +31,18 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 # The main job on the simulated robot, as a user would type it: the real firmware on a simulated bus behind
-# a pty (terminal 1 in the README), and the bus tools against it (terminal 2).
+# a pty (terminal 1 in the README) and the bus tools against it (terminal 2); then the whole stack: the
+# 19 simulated views, and one `reach` demonstration recorded through the host code, the native firmware
+# and the simulated spool motor (the scripted expert at the joystick), summarised from its store.
 DEMO_LINK ?= /tmp/panovine-demo-lead
-demo: setup
+DEMO_OUT  ?= out/demo
+demo: setup demo-bus
+	rm -rf $(DEMO_OUT)/demo.zarr && mkdir -p $(DEMO_OUT)
+	$(BIN)/panovine sim view --task reach --seed 0 --out $(DEMO_OUT)/views.png
+	$(BIN)/panovine teleop --robot fullstack --task reach --seed 0 --script expert --episodes 1 --record $(DEMO_OUT)/demo.zarr
+	$(BIN)/panovine data info $(DEMO_OUT)/demo.zarr
+
+demo-bus: setup
 	@set -e; rm -f $(DEMO_LINK); \
 	$(BIN)/panovine firmware-sim --nodes 6 --link $(DEMO_LINK) --quiet & sim=$$!; \
 	trap 'kill $$sim 2>/dev/null' EXIT; \
