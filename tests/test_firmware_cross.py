@@ -34,7 +34,7 @@ HEAP_SYMBOLS = {"malloc", "free", "calloc", "realloc", "_Znwj", "_Znaj", "_ZdlPv
 
 
 @pytest.fixture(scope="module")
-def objects(tmp_path_factory) -> dict[Path, Path]:
+def objects(tmp_path_factory, request) -> dict[Path, Path]:
     if shutil.which(CXX) is None:
         pytest.fail(f"{CXX} not found: install gcc-arm-none-eabi and libstdc++-arm-none-eabi-newlib (make setup)")
     out_dir = tmp_path_factory.mktemp("arm")
@@ -49,8 +49,10 @@ def objects(tmp_path_factory) -> dict[Path, Path]:
     problems = [f"{src.relative_to(FIRMWARE_DIR)}:\n{proc.stderr}" for src, _, proc in results if proc.returncode or proc.stderr]
     assert not problems, "\n".join(problems)
     objs = {src: obj for src, obj, _ in results}
-    sizes = subprocess.run(["arm-none-eabi-size", *map(str, objs.values())], capture_output=True, text=True, check=True)
-    print("\narm-none-eabi-size (Cortex-M7, -Os):\n" + sizes.stdout)
+    sizes = subprocess.run(["arm-none-eabi-size", *(obj.name for obj in objs.values())], cwd=out_dir, capture_output=True, text=True, check=True)
+    # Straight to the terminal (test output is captured), so every CI log shows the sizes.
+    with request.config.pluginmanager.get_plugin("capturemanager").global_and_fixture_disabled():
+        print("\narm-none-eabi-size (Cortex-M7, -Os):\n" + sizes.stdout.rstrip())
     return objs
 
 
