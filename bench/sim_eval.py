@@ -3,8 +3,8 @@
 1. collect expert demonstrations of `course` and `reach` (`panovine sim collect`);
 2. train the sim-small policy once per method (`panovine train`): ours (rebalanced, 19 cameras) on both
    tasks, no rebalancing on course, single (first) camera on reach, as in the paper;
-3. evaluate every method on the same held-out seeds (`panovine eval`), plus open-loop replay of the
-   first demonstration on both tasks;
+3. evaluate every method on the same held-out seeds (`panovine eval`) as soon as it is trained, plus
+   open-loop replay of the first demonstration on both tasks;
 4. print the table (method x task -> successes / rollouts) as markdown, then one JSON line.
 
     .venv/bin/python bench/sim_eval.py                 # full run, outputs in out/sim_eval/
@@ -12,8 +12,8 @@
 
 Jobs run as subprocesses, `--jobs` at a time, one torch thread each (two single-threaded processes use
 2 cores far better than one two-threaded process on a shared machine); with --jobs 1 they run one after
-the other in this process, through the same CLI entry point. Finished phases are reused
-when the output directory already holds them (`--fresh` starts over).
+the other in this process, through the same CLI entry point. Finished stores, trainings and
+evaluations are reused when the output directory already holds them (`--fresh` starts over).
 """
 
 from __future__ import annotations
@@ -57,6 +57,9 @@ QUICK_MODEL = [  # a model that trains in a second
     "data.val_fraction=0",
     "data.only_successful=false",  # 2-s demonstrations never reach the goal
 ]
+# Relative training time: the encoder runs on every camera of a window (measured: one camera trains
+# ~5x faster than 19, the rest being the denoiser); replay trains nothing.
+TRAINING_COST = {"ours": 5, "no_rebalancing": 5, "single_camera": 1, "replay": 0}
 SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
 
 
@@ -78,17 +81,27 @@ def run_logged(args: list[str], log: Path, in_process: bool) -> None:
         raise SystemExit(f"failed ({code}): panovine {' '.join(args)}\n{tail}")
 
 
-def run_all(jobs: list[tuple[list[str], Path]], parallel: int, label: str) -> float:
-    started = time.perf_counter()
-    print(f"{label}: {len(jobs)} job(s), {parallel} at a time", flush=True)
+def run_chains(chains: list[list[tuple[list[str], Path]]], parallel: int, label: str) -> dict[str, float]:
+    """Run each chain's jobs in order, `parallel` chains at a time, longest expected first (the caller's
+    order); returns seconds per job, by log name. A method's evaluation follows its own training, so a
+    core that finishes early moves on instead of waiting for the slowest training of the phase."""
+    print(f"{label}: {sum(map(len, chains))} job(s) in {len(chains)} chain(s), {parallel} at a time", flush=True)
+    seconds: dict[str, float] = {}
+
+    def run_chain(chain: list[tuple[list[str], Path]]) -> None:
+        for args, log in chain:
+            started = time.perf_counter()
+            run_logged(args, log, in_process=parallel == 1)
+            seconds[log.stem] = round(time.perf_counter() - started, 1)
+
     if parallel == 1:
-        for args, log in jobs:
-            run_logged(args, log, in_process=True)
+        for chain in chains:
+            run_chain(chain)
     else:
         with ThreadPoolExecutor(max_workers=parallel) as pool:
-            for future in [pool.submit(run_logged, args, log, False) for args, log in jobs]:
+            for future in [pool.submit(run_chain, chain) for chain in chains]:
                 future.result()
-    return time.perf_counter() - started
+    return seconds
 
 
 def epochs_for(store: Path, overrides: list[str], steps: int) -> int:
@@ -147,39 +160,41 @@ def main() -> None:
         partial = stores[task].with_name(stores[task].name + ".partial")  # renamed once complete
         shutil.rmtree(partial, ignore_errors=True)
         command = ["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial), "--size", f"{size}x{size}", "--workers", str(args.jobs)]
-        phases["collect_s"] += run_all([(command, out / "logs" / f"collect_{task}.log")], 1, f"collect {task}")
+        started_task = time.perf_counter()
+        run_chains([[(command, out / "logs" / f"collect_{task}.log")]], 1, f"collect {task}")
+        phases["collect_s"] += time.perf_counter() - started_task
         partial.rename(stores[task])
 
-    # 2. training
+    # 2.-3. train each method, then evaluate it on the same held-out seeds; replay needs no training
     trained = sorted({(m, t) for m, t in PAIRS if m != "replay"})
     runs = {pair: out / "runs" / f"{pair[0]}_{pair[1]}" for pair in trained}
-    jobs = []
-    for (method, task), run in runs.items():
-        if (run / "latest" / "config.json").is_file():
-            continue
-        shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
-        command = ["train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
-        overrides = [*METHOD_OVERRIDES[method], *train_overrides]
-        if not args.quick:
-            overrides.append(f"train.epochs={epochs_for(stores[task], overrides, args.train_steps)}")
-        for override in overrides:
-            command += ["--set", override]
-        jobs.append((command, out / "logs" / f"train_{method}_{task}.log"))
-    phases["train_s"] = run_all(jobs, args.jobs, "train")
-
-    # 3. evaluation on the same seeds
     seed_range = f"{SEED_BASE}-{SEED_BASE + seeds - 1}"
     results = {pair: out / "results" / f"{pair[0]}_{pair[1]}.json" for pair in PAIRS}
-    jobs = []
-    for (method, task), result in results.items():
-        if result.is_file():
-            continue
-        source = ["--replay", str(stores[task])] if method == "replay" else [str(runs[(method, task)] / "latest")]
-        command = ["eval", *source, "--task", scenes[task], "--seeds", seed_range, "--out", str(result), "--threads", "1", "--no-progress"]
-        if method == "replay" and args.quick:
-            command += ["--replay-episode", "0"]
-        jobs.append((command, out / "logs" / f"eval_{method}_{task}.log"))
-    phases["eval_s"] = run_all(jobs, args.jobs, "eval")
+    chains = []
+    # Longest first, so the short ones fill the other core at the end.
+    for method, task in sorted(PAIRS, key=lambda pair: TRAINING_COST[pair[0]], reverse=True):
+        chain = []
+        run = runs.get((method, task))
+        if run is not None and not (run / "latest" / "config.json").is_file():
+            shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
+            command = ["train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
+            overrides = [*METHOD_OVERRIDES[method], *train_overrides]
+            if not args.quick:
+                overrides.append(f"train.epochs={epochs_for(stores[task], overrides, args.train_steps)}")
+            for override in overrides:
+                command += ["--set", override]
+            chain.append((command, out / "logs" / f"train_{method}_{task}.log"))
+        if not results[(method, task)].is_file():
+            source = ["--replay", str(stores[task])] if method == "replay" else [str(run / "latest")]
+            command = ["eval", *source, "--task", scenes[task], "--seeds", seed_range, "--out", str(results[(method, task)]), "--threads", "1", "--no-progress"]
+            if method == "replay" and args.quick:
+                command += ["--replay-episode", "0"]
+            chain.append((command, out / "logs" / f"eval_{method}_{task}.log"))
+        if chain:
+            chains.append(chain)
+    started_jobs = time.perf_counter()
+    job_seconds = run_chains(chains, args.jobs, "train and evaluate")
+    phases["train_and_eval_s"] = time.perf_counter() - started_jobs
 
     # 4. the table
     from panovine.episodes import EpisodeStore
@@ -207,6 +222,7 @@ def main() -> None:
     figures.update({"train_steps": {f"{m}_{t}": json.loads((run / "latest" / "config.json").read_text())["step"] for (m, t), run in runs.items()}})
     figures.update({"rollouts_per_cell": seeds, "course_demos": demos["course"], "reach_demos": demos["reach"], "image_size": size, "quick": args.quick})
     figures.update({k: round(v, 1) for k, v in phases.items()})
+    figures["job_s"] = job_seconds
     figures["wall_s"] = round(time.perf_counter() - started, 1)
     (out / "table.md").write_text("\n".join(lines) + "\n")
     print(json.dumps(figures))
