@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from panovine.cli import CommandError
+from panovine.cli import CommandError, image_size_arg
 from panovine.host.bus_client import BusError
 from panovine.host.robot import HardwareRobot, RobotError
 from panovine.host.serial_link import LinkError
@@ -49,16 +49,6 @@ ROBOT_ERRORS = (RobotError, LinkError, BusError, SpoolError)  # a robot that can
 
 
 # --- choosing and opening a robot (shared with `panovine deploy`) ---------------------------------------
-
-
-def image_size(text: str) -> tuple[int, int]:
-    try:
-        height, width = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HEIGHTxWIDTH such as 96x96, got {text!r}") from None
-    if height < 8 or width < 8:
-        raise argparse.ArgumentTypeError(f"frames must be at least 8x8 pixels, got {text!r}")
-    return height, width
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser, frame_size: bool = True) -> None:
@@ -80,7 +70,7 @@ def add_robot_arguments(parser: argparse.ArgumentParser, frame_size: bool = True
                             "(default course)")
     robot.add_argument("--seed", type=int, default=0, help="fullstack/sim: episode seed (default 0)")
     if frame_size:
-        robot.add_argument("--size", type=image_size, default=None, metavar="HxW",
+        robot.add_argument("--size", type=image_size_arg, default=None, metavar="HxW",
                            help=f"frame size (default: {DEFAULT_SIM_SIZE[0]}x{DEFAULT_SIM_SIZE[1]} simulated, 240x320 cameras)")
     robot.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto", help="fullstack/sim: renderer (default auto)")
 

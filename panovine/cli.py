@@ -29,6 +29,28 @@ class CommandError(Exception):
     """A failure the user can act on: printed as one line, exit status 1, no traceback."""
 
 
+def image_size_arg(text: str) -> tuple[int, int]:
+    """argparse type for camera frame sizes written HEIGHTxWIDTH (96x96, 240x320)."""
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HEIGHTxWIDTH such as 96x96, got {text!r}") from None
+    if height < 8 or width < 8:
+        raise argparse.ArgumentTypeError(f"frames must be at least 8x8 pixels, got {text!r}")
+    return height, width
+
+
+def positive_int_arg(text: str) -> int:
+    """argparse type for counts that must be at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def _top_parser() -> argparse.ArgumentParser:
     lines = "\n".join(f"  {name:<14}{help_}" for name, (_, help_) in COMMANDS.items())
     return argparse.ArgumentParser(

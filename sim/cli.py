@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from panovine.cli import CommandError
+from panovine.cli import CommandError, image_size_arg, positive_int_arg
 from panovine.robot_model import ModelConfigError
 
 DEFAULT_VIEW_SIZE = (240, 320)
@@ -42,7 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     view.add_argument("--out", type=Path, default=Path("views.png"), help="PNG to write (default views.png)")
     view.add_argument("--at", type=float, default=None, metavar="SECONDS",
                       help="picture this moment of the episode (default: when the task ends); 0 = the start")
-    view.add_argument("--size", type=_size, default=DEFAULT_VIEW_SIZE, metavar="HxW",
+    view.add_argument("--size", type=image_size_arg, default=DEFAULT_VIEW_SIZE, metavar="HxW",
                       help=f"view size (default {DEFAULT_VIEW_SIZE[0]}x{DEFAULT_VIEW_SIZE[1]})")
     view.set_defaults(func=run_view)
 
@@ -50,11 +50,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                  description="Record expert demonstrations at 15 Hz into a demonstration store "
                                              "(created, or appended to when it exists).")
     _scene_arguments(collect)
-    collect.add_argument("--episodes", type=_positive, default=40, help="episodes to record (default 40)")
+    collect.add_argument("--episodes", type=positive_int_arg, default=40, help="episodes to record (default 40)")
     collect.add_argument("--out", type=Path, required=True, help="the store (.zarr directory)")
     collect.add_argument("--seed-start", type=int, default=0, help="seed of the first episode; the rest follow (default 0)")
-    collect.add_argument("--workers", type=_positive, default=1, help="parallel processes (default 1)")
-    collect.add_argument("--size", type=_size, default=DEFAULT_LEARNING_SIZE, metavar="HxW",
+    collect.add_argument("--workers", type=positive_int_arg, default=1, help="parallel processes (default 1)")
+    collect.add_argument("--size", type=image_size_arg, default=DEFAULT_LEARNING_SIZE, metavar="HxW",
                          help=f"view size (default {DEFAULT_LEARNING_SIZE[0]}x{DEFAULT_LEARNING_SIZE[1]})")
     collect.set_defaults(func=run_collect)
 
@@ -62,7 +62,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                 description="Run the scripted expert without rendering over a range of seeds "
                                             "and report success and failure reasons.")
     _scene_arguments(expert)
-    expert.add_argument("--episodes", type=_positive, default=20, help="episodes (default 20)")
+    expert.add_argument("--episodes", type=positive_int_arg, default=20, help="episodes (default 20)")
     expert.add_argument("--seed-start", type=int, default=0, help="seed of the first episode (default 0)")
     expert.add_argument("--replay-from", type=int, default=None, metavar="SEED",
                         help="replay this seed's expert actions open loop instead (that seed itself is skipped)")
@@ -77,23 +77,6 @@ def _scene_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--held-out", action="store_true",
                         help="also draw options the scene holds out of demonstrations (evaluation)")
     parser.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto", help="renderer (default auto)")
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        height, width = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HEIGHTxWIDTH such as 96x96, got {text!r}") from None
-    if height < 8 or width < 8:
-        raise argparse.ArgumentTypeError(f"views must be at least 8x8 pixels, got {text!r}")
-    return height, width
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
 
 
 def _picks(args: argparse.Namespace) -> dict[str, str]:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from panovine.cli import image_size_arg
 from panovine.sim.render import CameraSet, Primitive, Tube, make_renderer
 
 BODY_RADIUS_M = 0.08
@@ -118,21 +119,13 @@ def demo_scene(camera_count: int = 19) -> tuple[list[Primitive], list[Tube], Cam
     return primitives, [Tube(points, BODY_RADIUS_M, body_colors(points))], cameras
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        height, width = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HEIGHTxWIDTH such as 96x96, got {text!r}") from None
-    return height, width
-
-
 def main(argv: list[str] | None = None) -> int:
     import cv2
 
     from panovine.montage import view_grid
 
     parser = argparse.ArgumentParser(description="Render the renderer's test scene with both backends to PNG.")
-    parser.add_argument("--size", type=_size, default=(96, 96), help="view size HEIGHTxWIDTH (default 96x96)")
+    parser.add_argument("--size", type=image_size_arg, default=(96, 96), help="view size HEIGHTxWIDTH (default 96x96)")
     parser.add_argument("--out", type=Path, default=Path("/tmp/render_scene"), help="output path prefix")
     args = parser.parse_args(argv)
     primitives, tubes, cameras = demo_scene()

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 
+import pytest
+
 from panovine import __version__
-from panovine.cli import COMMANDS, main
+from panovine.cli import COMMANDS, image_size_arg, main, positive_int_arg
 
 PANOVINE = [sys.executable, "-m", "panovine"]
 
@@ -29,3 +32,29 @@ def test_a_closed_pipe_ends_the_command_quietly():
     stderr = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 141
     assert stderr == ""
+
+
+@pytest.mark.parametrize("text, size", [("96x96", (96, 96)), ("240X320", (240, 320)), ("8x9", (8, 9))])
+def test_frame_sizes_are_read_height_first(text, size):
+    assert image_size_arg(text) == size
+
+
+@pytest.mark.parametrize("text, message", [("96", "HEIGHTxWIDTH"), ("ax3", "HEIGHTxWIDTH"), ("4x96", "at least 8x8")])
+def test_bad_frame_sizes_are_refused_by_name(text, message):
+    with pytest.raises(argparse.ArgumentTypeError, match=message):
+        image_size_arg(text)
+
+
+@pytest.mark.parametrize("text, message", [("0", "at least 1"), ("-3", "at least 1"), ("two", "whole number")])
+def test_counts_must_be_positive_whole_numbers(text, message):
+    with pytest.raises(argparse.ArgumentTypeError, match=message):
+        positive_int_arg(text)
+
+
+def test_a_bad_size_on_the_command_line_is_one_usage_line(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["sim", "collect", "--out", "unused.zarr", "--size", "4x4"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --size: frames must be at least 8x8 pixels, got '4x4'" in err
+    assert "Traceback" not in err
