@@ -51,7 +51,7 @@ def build_native(
     simulated firmware then speaks that spec and reports its schema hash. The firmware must still compile
     against it, so change only what the firmware does not name (add a message, a field at the end...).
     `targets`: "pv_sim" (the shared library) and/or the unit-test programs ("test_encoder", ...).
-    Returns the build directory. Concurrent callers (pytest-xdist workers) wait for each other."""
+    Returns the build directory. Concurrent callers (parallel test processes) wait for each other."""
     include = Path(protocol_include).resolve() if protocol_include is not None else DEFAULT_PROTOCOL_INCLUDE
     if not (include / "panovine_protocol.h").is_file():
         raise NativeBuildError(f"{include} holds no panovine_protocol.h")
