@@ -79,13 +79,15 @@ def test_array_mixes_live_dead_and_unconfigured_cameras(video):
     cameras = [CameraConfig(0, "base", video), CameraConfig(2, "gone", "/dev/v4l/by-path/not-plugged-in")]
     with CameraArray(cameras, image_size=SIZE, backend=cv2.CAP_FFMPEG, reopen_interval=0.05, stale_after=10) as array:
         wait_until(lambda: array.read().alive[0], 5, "camera 0")
+        # Each reader thread tries its device on its own schedule: until camera 2's has, it says "no frame yet".
+        wait_until(lambda: any(m.startswith("camera 2 (gone) dead: no such device") for m in array.messages()), 5,
+                   "camera 2's first open attempt")
         shot = array.read()
         assert shot.alive.tolist() == [True] + [False] * 18
         assert shot.frames[0, ..., 0].mean() > 240 and not shot.frames[1:].any()
         assert array.names[:3] == ("base", "cam01", "gone")
         messages = array.messages()
         assert "camera 1 (cam01) dead: not in the robot config" in messages
-        assert any(m.startswith("camera 2 (gone) dead: no such device") for m in messages)
         assert not any(m.startswith("camera 0 ") for m in messages)
 
 
