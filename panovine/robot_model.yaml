@@ -26,7 +26,7 @@ joints:
 # underneath (where the body rests on the floor).
 cameras:
   tilt_deg: 60     # optical axis to body axis
-  hfov_deg: 70
+  hfov_deg: 90
   mounts:
     - {s: 0.50, facing: distal,   azimuth_deg: 90,   offset: 0.03}
     - {s: 1.30, facing: distal,   azimuth_deg: 85,   offset: 0.03}

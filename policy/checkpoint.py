@@ -38,6 +38,8 @@ class CheckpointInfo:
     control_hz: float  # recording rate; the policy runs at control_hz / frame_stride
     step: int
     epoch: int
+    privileged_dim: int = 0  # length of the scene vector the privileged policy reads (0: none)
+    aux_classes: int = 0  # options of the training-only auxiliary head (0: none)
 
     @property
     def policy_hz(self) -> float:
@@ -54,6 +56,8 @@ class CheckpointInfo:
             "control_hz": self.control_hz,
             "step": self.step,
             "epoch": self.epoch,
+            "privileged_dim": self.privileged_dim,
+            "aux_classes": self.aux_classes,
         }
 
     @classmethod
@@ -74,6 +78,8 @@ class CheckpointInfo:
             control_hz=float(data["control_hz"]),
             step=int(data["step"]),
             epoch=int(data["epoch"]),
+            privileged_dim=int(data.get("privileged_dim", 0)),
+            aux_classes=int(data.get("aux_classes", 0)),
         )
 
 
@@ -148,7 +154,10 @@ def read_info(path: Path) -> CheckpointInfo:
 
 
 def build_policy(info: CheckpointInfo, load_pretrained: bool = False) -> DiffusionPolicy:
-    return DiffusionPolicy(info.config, num_cameras=len(info.cameras), load_pretrained=load_pretrained)
+    return DiffusionPolicy(
+        info.config, num_cameras=len(info.cameras), load_pretrained=load_pretrained,
+        privileged_dim=info.privileged_dim, aux_classes=info.aux_classes,
+    )
 
 
 def load_weights(policy: torch.nn.Module, file: Path) -> None:

@@ -24,16 +24,22 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class EncoderConfig:
-    name: str = "vit_base_patch16_clip_224.openai"  # timm model name (with pretrained tag)
+    # "cnn" is the small convolutional encoder of policy/encoders.py (trained from scratch); any other
+    # name is a timm model name (with its pretrained tag).
+    name: str = "vit_base_patch16_clip_224.openai"
     pretrained: bool = True
     weights_file: str | None = None  # local weights for offline machines; None = the Hugging Face hub
-    image_size: int | None = None  # square input size; None = the encoder's pretrained input size
-    model_kwargs: dict = field(default_factory=dict)  # passed to timm.create_model (shapes a tiny ViT)
+    image_size: int | None = None  # square input size; None = the encoder's pretrained input size (cnn: the frames')
+    model_kwargs: dict = field(default_factory=dict)  # timm.create_model / ConvEncoder keyword arguments
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     obs_history: int = 2  # T_o, observation steps at the policy rate
+    # Proprioception steps the policy reads, the latest ones; None = obs_history. 1 hides the joints'
+    # recent motion: with it a policy can continue a turn by copying that motion instead of looking at
+    # the views that started and will end it (the "copycat" shortcut).
+    proprio_history: int | None = None
     action_horizon: int = 8  # T_p, predicted action steps at the policy rate
     emb_dim: int = 768
     depth: int = 7
@@ -42,6 +48,12 @@ class ModelConfig:
     camera_embedding: bool = True  # learned per-camera embedding added to each view token
     mask_unrevealed: bool = False  # cross-attention ignores cameras that are not yet everted
     grad_checkpointing: bool = False  # recompute encoder and decoder activations in backward (GPU memory)
+    # Joint targets predicted relative to the latest joint angles (the paper) or as absolute angles; the
+    # base length is always relative.
+    joint_actions: str = "relative"
+    # Training only: weight of an auxiliary loss that predicts the episode's `data.aux_choice` option
+    # (e.g. the reach target's placement) from the view features; 0 = off. It never runs at inference.
+    aux_loss_weight: float = 0.0
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
 
 
@@ -76,6 +88,13 @@ class DataConfig:
     only_successful: bool = True
     rebalance_ratio: float | None = 0.5  # share of steering windows per epoch; None = no rebalancing
     steering_threshold: float = 0.02  # rad: a joint target moving more than this over the horizon = steering
+    # Decision oversampling: a steering window whose joint targets were still at rest over its
+    # observations (the window where a turn begins) is drawn this many times as often as the others.
+    decisive_weight: float = 1.0
+    aux_choice: str | None = None  # scene choice whose option the auxiliary loss predicts (model.aux_loss_weight)
+    # The privileged upper bound: the policy reads the episode's scene vector (choices, offsets, object
+    # positions) instead of any camera. Never set for a vision policy: its input is the point of the row.
+    privileged: bool = False
     num_workers: int = 4
 
 
@@ -203,6 +222,9 @@ def _validate(config, prefix: str) -> None:
         need(config.emb_dim > 0 and config.emb_dim % config.heads == 0, "emb_dim", "must be a positive multiple of heads")
         need(config.depth >= 1, "depth", "must be at least 1")
         need(0.0 <= config.attn_dropout < 1.0, "attn_dropout", "must be in [0, 1)")
+        need(config.joint_actions in ("relative", "absolute"), "joint_actions", "must be relative or absolute")
+        need(config.proprio_history is None or 1 <= config.proprio_history <= config.obs_history, "proprio_history", "must be in 1..obs_history or null")
+        need(config.aux_loss_weight >= 0.0, "aux_loss_weight", "must be >= 0")
     elif isinstance(config, DiffusionConfig):
         need(1 <= config.inference_steps <= config.train_steps, "inference_steps", "must be in [1, train_steps]")
         need(config.timestep_spacing in ("leading", "trailing", "linspace"), "timestep_spacing", "must be leading, trailing or linspace")
@@ -217,7 +239,9 @@ def _validate(config, prefix: str) -> None:
         need(config.frame_stride >= 1, "frame_stride", "must be at least 1")
         need(0.0 <= config.val_fraction < 1.0, "val_fraction", "must be in [0, 1)")
         need(config.rebalance_ratio is None or 0.0 < config.rebalance_ratio < 1.0, "rebalance_ratio", "must be in (0, 1) or null")
-        need(config.cameras is None or (len(config.cameras) > 0 and len(set(config.cameras)) == len(config.cameras)), "cameras", "must be a non-empty list of distinct indices or null")
+        need(config.cameras is None or len(set(config.cameras)) == len(config.cameras), "cameras", "must be a list of distinct indices ([] = proprioception only) or null")
+        need(config.decisive_weight >= 1.0, "decisive_weight", "must be >= 1")
+        need(not (config.privileged and config.cameras != ()), "privileged", "needs data.cameras=[] (the privileged policy sees no camera)")
         need(config.num_workers >= 0, "num_workers", "must be >= 0")
     elif isinstance(config, TrainConfig):
         need(config.epochs >= 1, "epochs", "must be at least 1")

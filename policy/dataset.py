@@ -9,7 +9,14 @@ observation and the final hold are both learned. Train and validation sets are s
 Rebalancing: a window is "steering" when some joint target moves by more than `steering_threshold`
 over its action horizon, else "growth". The training sampler draws each sample from the steering pool
 with probability `rebalance_ratio` (with replacement inside each pool); `None` is a plain shuffle.
+A window is "decisive" when its chunk leaves the path that would continue the joint motion commanded
+over its observations: a turn begins, ends or reverses there, which the recent motion cannot predict
+and the views must. They are drawn `decisive_weight` times as often as the other windows of their pool.
 Validation is never rebalanced.
+
+Episode-level inputs, read from each episode's `info` only when a config asks for them: the scene
+vector (`scene_vector`, for the privileged upper bound) and the option of one scene choice
+(`layout[aux_choice]`, the label of the auxiliary loss). A vision policy's samples carry neither.
 
 Loading: the store's low-dimensional arrays (a few floats per frame) are read once; frames are read and
 JPEG-decoded per sample in the DataLoader workers, each of which opens its own `EpisodeStore` on first
@@ -48,12 +55,23 @@ def is_steering(action_windows: np.ndarray, threshold: float) -> np.ndarray:
     return (span > threshold).any(axis=-1)
 
 
+def is_decisive(commanded_then: np.ndarray, action_windows: np.ndarray, threshold: float) -> np.ndarray:
+    """(W, T_o, 7) targets commanded at the observation times and (W, T_p, 7) actions -> (W,) bool: the
+    chunk's joint targets leave, by more than `threshold`, the path that continues the motion commanded
+    over the observations (a turn begins, ends or reverses): what the recent motion cannot predict."""
+    joints, chunk = commanded_then[..., 1:], action_windows[..., 1:]
+    per_step = joints[:, -1] - joints[:, -2] if joints.shape[1] > 1 else np.zeros_like(joints[:, -1])
+    continued = joints[:, -1:] + np.arange(chunk.shape[1])[None, :, None] * per_step[:, None]
+    return (np.abs(chunk - continued).max(axis=1) > threshold).any(axis=-1)
+
+
 @dataclass(frozen=True)
 class Windows:
     obs_rows: np.ndarray  # (W, T_o) store rows of the observations
     action_rows: np.ndarray  # (W, T_p) store rows of the actions
     episode: np.ndarray  # (W,) episode index in the store
     steering: np.ndarray  # (W,) bool
+    decisive: np.ndarray  # (W,) bool, a subset of steering
 
     def __len__(self) -> int:
         return len(self.episode)
@@ -68,13 +86,15 @@ def make_windows(episodes: list[EpisodeInfo], selected: list[int], actions: np.n
         episode_parts.append(np.full(len(obs), e))
     if not selected:
         empty = np.zeros((0, model.obs_history), np.int64)
-        return Windows(empty, np.zeros((0, model.action_horizon), np.int64), np.zeros(0, np.int64), np.zeros(0, bool))
-    action_rows = np.concatenate(action_parts)
+        none = np.zeros(0, bool)
+        return Windows(empty, np.zeros((0, model.action_horizon), np.int64), np.zeros(0, np.int64), none, none)
+    obs_rows, action_rows = np.concatenate(obs_parts), np.concatenate(action_parts)
     return Windows(
-        obs_rows=np.concatenate(obs_parts),
+        obs_rows=obs_rows,
         action_rows=action_rows,
         episode=np.concatenate(episode_parts),
         steering=is_steering(actions[action_rows], data.steering_threshold),
+        decisive=is_decisive(actions[obs_rows], actions[action_rows], data.steering_threshold),
     )
 
 
@@ -91,11 +111,24 @@ def split_episodes(episodes: list[EpisodeInfo], data: DataConfig, seed: int) -> 
     return sorted(order[n_val:]), sorted(order[:n_val])
 
 
-class WindowDataset(Dataset):
-    """Samples: frames (T_o, C, 3, H, W) uint8, revealed (T_o, C) bool, proprio (T_o, 7) and actions
-    (T_p, 7) float32, absolute."""
+@dataclass(frozen=True)
+class EpisodeInputs:
+    """Per-episode inputs beyond the recorded arrays (None when the config does not ask for them)."""
 
-    def __init__(self, store_path: str, windows: Windows, cameras: tuple[int, ...], proprio: np.ndarray, actions: np.ndarray, revealed: np.ndarray, image_size: tuple[int, int]):
+    privileged: np.ndarray | None = None  # (E, P) scene vectors, float32
+    aux_label: np.ndarray | None = None  # (E,) option index of data.aux_choice, -1 unknown
+    aux_options: tuple[str, ...] = ()
+
+
+class WindowDataset(Dataset):
+    """Samples: frames (T_o, C, 3, H, W) uint8 (only with cameras), revealed (T_o, C) bool, proprio
+    (T_o, 7) and actions (T_p, 7) float32, absolute; `privileged` (P,) and `aux_label` () only when
+    `episode_inputs` holds them."""
+
+    def __init__(
+        self, store_path: str, windows: Windows, cameras: tuple[int, ...], proprio: np.ndarray, actions: np.ndarray,
+        revealed: np.ndarray, image_size: tuple[int, int], episode_inputs: EpisodeInputs = EpisodeInputs(),
+    ):
         self.store_path = store_path
         self.windows = windows
         self.cameras = cameras
@@ -103,33 +136,45 @@ class WindowDataset(Dataset):
         self.actions = actions
         self.revealed = revealed
         self.image_size = image_size
+        self.episode_inputs = episode_inputs
         self._store: EpisodeStore | None = None  # opened in the process that reads (each worker)
 
     def __len__(self) -> int:
         return len(self.windows)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if self._store is None:
-            self._store = EpisodeStore(self.store_path)
         obs_rows = self.windows.obs_rows[index]
         height, width = self.image_size
         frames = np.empty((len(obs_rows), len(self.cameras), 3, height, width), np.uint8)
+        if self.cameras and self._store is None:
+            self._store = EpisodeStore(self.store_path)
         for step, row in enumerate(obs_rows):
             for slot, camera in enumerate(self.cameras):
                 frames[step, slot] = self._store.frame(camera, int(row)).transpose(2, 0, 1)
-        return {
-            "frames": torch.from_numpy(frames),
+        sample = {
             "revealed": torch.from_numpy(self.revealed[obs_rows][:, list(self.cameras)]),
             "proprio": torch.from_numpy(self.proprio[obs_rows]),
             "actions": torch.from_numpy(self.actions[self.windows.action_rows[index]]),
         }
+        if self.cameras:
+            sample["frames"] = torch.from_numpy(frames)
+        episode = self.windows.episode[index]
+        if self.episode_inputs.privileged is not None:
+            sample["privileged"] = torch.from_numpy(self.episode_inputs.privileged[episode])
+        if self.episode_inputs.aux_label is not None:
+            sample["aux_label"] = torch.tensor(int(self.episode_inputs.aux_label[episode]))
+        return sample
 
 
 class WindowSampler(Sampler[int]):
-    """Epoch-seeded sampler, rebalanced when `ratio` is set; for DDP each rank takes every world_size-th
-    draw of the same epoch sequence, so the ranks see disjoint samples and the same number of them."""
+    """Epoch-seeded sampler, rebalanced when `ratio` is set (decisive windows weighted inside their
+    pool); for DDP each rank takes every world_size-th draw of the same epoch sequence, so the
+    ranks see disjoint samples and the same number of them."""
 
-    def __init__(self, steering: np.ndarray, ratio: float | None, seed: int, rank: int = 0, world_size: int = 1):
+    def __init__(
+        self, steering: np.ndarray, ratio: float | None, seed: int, rank: int = 0, world_size: int = 1,
+        decisive: np.ndarray | None = None, decisive_weight: float = 1.0,
+    ):
         self.steering = np.asarray(steering, bool)
         self.ratio = ratio
         self.seed = seed
@@ -138,6 +183,11 @@ class WindowSampler(Sampler[int]):
         self.epoch = 0
         self._steering_ids = np.flatnonzero(self.steering)
         self._growth_ids = np.flatnonzero(~self.steering)
+        weights = np.ones(len(self.steering))
+        if decisive is not None:
+            weights[np.asarray(decisive, bool)] = decisive_weight
+        self._steering_p = _probabilities(weights[self._steering_ids])
+        self._growth_p = _probabilities(weights[self._growth_ids])
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -149,8 +199,8 @@ class WindowSampler(Sampler[int]):
         if self.ratio is None or len(self._steering_ids) == 0 or len(self._growth_ids) == 0:
             return rng.permutation(n)
         from_steering = rng.random(n) < self.ratio
-        out = rng.choice(self._growth_ids, n)
-        out[from_steering] = rng.choice(self._steering_ids, int(from_steering.sum()))
+        out = rng.choice(self._growth_ids, n, p=self._growth_p)
+        out[from_steering] = rng.choice(self._steering_ids, int(from_steering.sum()), p=self._steering_p)
         return out
 
     def __iter__(self):
@@ -159,6 +209,13 @@ class WindowSampler(Sampler[int]):
 
     def __len__(self) -> int:
         return len(self.steering) // self.world_size
+
+
+def _probabilities(weights: np.ndarray) -> np.ndarray | None:
+    """Sampling probabilities from weights; None (uniform) when they are all equal."""
+    if len(weights) == 0 or np.all(weights == weights[0]):
+        return None
+    return weights / weights.sum()
 
 
 _WORKER_START = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
@@ -180,6 +237,16 @@ class PolicyData:
     camera_names: tuple[str, ...]
     image_size: tuple[int, int]
     control_hz: float
+    episode_inputs: EpisodeInputs = EpisodeInputs()
+
+    @property
+    def privileged_dim(self) -> int:
+        vectors = self.episode_inputs.privileged
+        return 0 if vectors is None else int(vectors.shape[1])
+
+    @property
+    def aux_classes(self) -> int:
+        return len(self.episode_inputs.aux_options)
 
     def summary(self) -> dict:
         steering = int(self.train.windows.steering.sum())
@@ -188,14 +255,42 @@ class PolicyData:
             "val_episodes": len(self.val_episodes),
             "train_windows": len(self.train),
             "steering_windows": steering,
+            "decisive_windows": int(self.train.windows.decisive.sum()),
             "growth_windows": len(self.train) - steering,
             "val_windows": len(self.val),
         }
 
-    def normalizer_samples(self) -> tuple[np.ndarray, np.ndarray]:
-        """Absolute proprio (W, T_o, 7) and actions (W, T_p, 7) of every training window."""
+    def normalizer_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Absolute proprio (W, T_o, 7) and actions (W, T_p, 7) of every training window, and the
+        scene vectors of the training episodes (privileged policy only)."""
         windows = self.train.windows
-        return self.train.proprio[windows.obs_rows], self.train.actions[windows.action_rows]
+        vectors = self.episode_inputs.privileged
+        privileged = None if vectors is None else vectors[self.train_episodes]
+        return self.train.proprio[windows.obs_rows], self.train.actions[windows.action_rows], privileged
+
+
+def episode_inputs(episodes: list[EpisodeInfo], config: PolicyConfig) -> EpisodeInputs:
+    """The scene vectors and auxiliary labels the config asks for, from each episode's info."""
+    privileged = aux_label = None
+    options: tuple[str, ...] = ()
+    if config.data.privileged:
+        vectors = [ep.info.get("scene_vector") for ep in episodes]
+        missing = [i for i, v in enumerate(vectors) if v is None]
+        if missing:
+            raise PolicyError(f"data.privileged: episode {missing[0]} has no scene_vector (record it with `panovine sim collect`)")
+        if len({len(v) for v in vectors}) > 1:
+            raise PolicyError("data.privileged: the episodes' scene vectors differ in length (mixed scenes)")
+        privileged = np.asarray(vectors, np.float32)
+    choice = config.data.aux_choice
+    if config.model.aux_loss_weight > 0:
+        if choice is None:
+            raise PolicyError("model.aux_loss_weight > 0 needs data.aux_choice (a scene choice, e.g. placement)")
+        picked = [ep.info.get("layout", {}).get(choice) for ep in episodes]
+        options = tuple(sorted({p for p in picked if p is not None}))
+        if not options:
+            raise PolicyError(f"data.aux_choice: no episode records the scene choice {choice!r}")
+        aux_label = np.array([options.index(p) if p is not None else -1 for p in picked], np.int64)
+    return EpisodeInputs(privileged, aux_label, options)
 
 
 def load_policy_data(config: PolicyConfig) -> PolicyData:
@@ -209,6 +304,7 @@ def load_policy_data(config: PolicyConfig) -> PolicyData:
     meta = store.meta
     cameras = tuple(range(meta.num_cameras)) if data.cameras is None else data.cameras
     bad = [c for c in cameras if not 0 <= c < meta.num_cameras]
+    inputs = episode_inputs(store.episodes, config)
     if bad:
         raise PolicyError(f"data.cameras: camera {bad[0]} does not exist (the store has {meta.num_cameras})")
     proprio = np.concatenate([store.lowdim("base_length")[:, None], store.lowdim("joint_angles")], axis=1).astype(np.float32)
@@ -218,7 +314,7 @@ def load_policy_data(config: PolicyConfig) -> PolicyData:
 
     def dataset(ids: list[int]) -> WindowDataset:
         windows = make_windows(store.episodes, ids, actions, config.model, data)
-        return WindowDataset(str(store.path), windows, cameras, proprio, actions, revealed, meta.image_size)
+        return WindowDataset(str(store.path), windows, cameras, proprio, actions, revealed, meta.image_size, inputs)
 
     return PolicyData(
         train=dataset(train_ids),
@@ -229,6 +325,7 @@ def load_policy_data(config: PolicyConfig) -> PolicyData:
         camera_names=meta.camera_names,
         image_size=meta.image_size,
         control_hz=meta.control_hz,
+        episode_inputs=inputs,
     )
 
 

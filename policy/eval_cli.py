@@ -46,6 +46,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replay", metavar="STORE", help="baseline: replay a recorded demonstration open loop instead of running a policy")
     parser.add_argument("--replay-episode", type=int, help="episode of --replay to play (default: its first successful one of --task)")
     parser.add_argument("--execute-steps", type=int, default=4, help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default 4)")
+    parser.add_argument("--black-frames", action="store_true", help="diagnosis: blank every view before the policy sees it (a policy that scores the same has not learned to see)")
+    parser.add_argument("--seen-only", action="store_true", help="draw only scene options the demonstrations saw (default: held-out options too, e.g. the unseen object)")
+    parser.add_argument("--pick", action="append", default=[], metavar="CHOICE=OPTION", help="force a layout option in every rollout, e.g. --pick target_kind=panel (repeatable)")
+    parser.add_argument("--cycle-layouts", action="store_true", help="seed S takes layout number S of the scene's cycle through its options (balanced rollouts)")
     parser.add_argument("--no-ema", action="store_true", help="use the raw trained weights instead of the EMA average")
     parser.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: a small policy's steps are too short to split, and threads fight the renderer)")
@@ -72,8 +76,9 @@ def build_controller(args: argparse.Namespace):
         controller = ReplayController.from_store(args.replay, args.replay_episode, scene)
         return controller, "replay", EpisodeStore(args.replay).meta.image_size, controller.control_hz
     runner = PolicyRunner.from_checkpoint(args.checkpoint, device=args.device, use_ema=not args.no_ema, seed=args.seed)
-    controller = PolicyController(runner, args.execute_steps)
-    return controller, Path(args.checkpoint).resolve().parent.name, runner.info.image_size, runner.info.control_hz
+    controller = PolicyController(runner, args.execute_steps, black_frames=args.black_frames)
+    method = Path(args.checkpoint).resolve().parent.name + ("_black_frames" if args.black_frames else "")
+    return controller, method, runner.info.image_size, runner.info.control_hz
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,9 +96,16 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     try:
         controller, method, image_size, control_hz = build_controller(args)
+        picks = {}
+        for item in args.pick:
+            name, sep, option = item.partition("=")
+            if not sep or not name or not option:
+                raise CommandError(f"--pick expects CHOICE=OPTION, got {item!r}")
+            picks[name] = option
         report = evaluate(
             controller, method, args.task, seeds, image_size, control_hz,
             video_dir=Path(args.video) if args.video else None, render_backend=args.render_backend, progress=not args.no_progress,
+            held_out=not args.seen_only, picks=picks, cycle_layouts=args.cycle_layouts,
         )
     except (PolicyError, StoreError, ModelConfigError) as err:  # ModelConfigError: e.g. an unknown scene
         raise CommandError(str(err)) from None

@@ -17,6 +17,7 @@ object) appear. This module is the only part of the policy package that imports 
 from __future__ import annotations
 
 import collections
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,24 +34,33 @@ from .runner import ActionChunk, PolicyRunner
 
 
 class PolicyController:
+    """A checkpoint in closed loop. `black_frames` blanks every view before the policy sees it (the
+    diagnosis row: a policy that scores the same blind has not learned to see). The privileged policy
+    gets the episode's scene vector from the simulator; no other policy is ever given it."""
+
     observes = True
 
-    def __init__(self, runner: PolicyRunner, execute_steps: int = 4):
+    def __init__(self, runner: PolicyRunner, execute_steps: int = 4, black_frames: bool = False):
         if not 1 <= execute_steps <= runner.policy.action_horizon:
             raise PolicyError(f"execute_steps must be in 1..{runner.policy.action_horizon}, got {execute_steps}")
         self.runner = runner
         self.execute_steps = execute_steps
+        self.black_frames = black_frames
         self.period = runner.period
         self._tick = 0
+        self._scene_vector: np.ndarray | None = None
 
     def reset(self, robot) -> None:
         self.runner.reset(clock=robot.now)
         self._tick = 0
+        self._scene_vector = robot.scene_vector() if self.runner.needs_scene_vector else None
 
     def tick(self, obs: Observation, now: float) -> ActionChunk | None:
         predict = self._tick % self.execute_steps == 0
         self._tick += 1
-        return self.runner.step(obs, predict=predict)
+        if self.black_frames:
+            obs = dataclasses.replace(obs, frames=np.zeros_like(obs.frames))
+        return self.runner.step(obs, predict=predict, scene_vector=self._scene_vector)
 
     @property
     def latencies_ms(self) -> list[float]:
@@ -222,16 +232,26 @@ def evaluate(
     video_dir: Path | None = None,
     render_backend: str = "auto",
     progress: bool = True,
+    held_out: bool = True,
+    picks: dict[str, str] | None = None,
+    cycle_layouts: bool = False,
 ) -> EvalReport:
-    """Roll `controller` out once per seed on `task` (held-out scene options enabled)."""
+    """Roll `controller` out once per seed on `task`. `held_out`: the scene's held-out options may be
+    drawn (False: only what demonstrations see); `picks` forces options; `cycle_layouts` gives seed S
+    layout number S of the scene's cycle (`sim.scenes.cycled_picks`), so that any 5 consecutive seeds
+    of reach cover its 5 placements."""
     from panovine.sim.robot import SimRobot
+    from panovine.sim.scenes import SceneSpec, cycled_picks
 
+    spec = SceneSpec.load(task) if cycle_layouts else None
     rollouts = []
     bar = tqdm(seeds, desc=f"{method} on {task}", unit="rollout", disable=not progress, dynamic_ncols=True)
     for seed in bar:
         video = None if video_dir is None else Path(video_dir) / f"{method}_{task}_seed{seed}.mp4"
         render = controller.observes or video is not None
-        with SimRobot(task=task, seed=seed, image_size=image_size, render=render, render_backend=render_backend, demonstration=False) as robot:
+        layout = {**(cycled_picks(spec, seed, demonstration=not held_out) if spec is not None else {}), **(picks or {})}
+        with SimRobot(task=task, seed=seed, image_size=image_size, render=render, render_backend=render_backend,
+                      demonstration=not held_out, picks=layout or None) as robot:
             rollouts.append(rollout(robot, controller, control_hz, video))
         bar.set_postfix(success=f"{sum(r.success for r in rollouts)}/{len(rollouts)}")
     return EvalReport(method, task, rollouts)

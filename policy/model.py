@@ -1,11 +1,18 @@
 """The diffusion-transformer policy: observation encoder, DiT denoiser and the DDIM noise schedule.
 
-Observation tokens, per history step: one token per camera (the CLS embedding of a timm ViT shared by
-all cameras, projected to the model width, plus an optional learned per-camera embedding) and one
-proprioception token (absolute and relative channels, `relative.proprio_features`), each plus a learned
-history-step embedding. A time token (sinusoidal timestep embedding through an MLP) joins them. The
-denoiser is a pre-norm transformer decoder over the T_p action tokens that cross-attends to those
-observation tokens and predicts the noise (epsilon).
+Observation tokens, per history step: one token per camera (the view embedding of an encoder shared by
+all cameras: the CLS token of a timm ViT, or the keypoints of the small CNN of `encoders.py`, projected
+to the model width, plus an optional learned per-camera embedding) and one proprioception token
+(absolute and relative channels, `relative.proprio_features`), each plus a learned history-step
+embedding. A time token (sinusoidal timestep embedding through an MLP) joins them. The denoiser is a
+pre-norm transformer decoder over the T_p action tokens that cross-attends to those observation tokens
+and predicts the noise (epsilon).
+
+A policy with no camera (`data.cameras=[]`) is the proprioception-only lower bound; the privileged
+upper bound (`data.privileged`) adds one token of the episode's scene vector and sees no camera.
+Black frames (hidden, dead or dropped cameras) all share one encoder pass: they are the same image.
+The training-only auxiliary head (`model.aux_loss_weight`) classifies a scene choice from the mean of
+the latest step's view embeddings, so that the encoder is rewarded for seeing the target.
 
 Noise schedule: diffusers `DDIMScheduler`, squared-cosine betas, 50 training steps. Inference takes 16
 steps with `timestep_spacing="trailing"`, visiting t = 49, 46, 43, 40, 37, 33, 30, 27, 24, 21, 18, 15, 11,
@@ -35,8 +42,12 @@ from panovine.robot import ACTION_DIM
 
 from . import relative
 from .config import DiffusionConfig, EncoderConfig, PolicyConfig
+from .encoders import ConvEncoder
 from .images import ImagePipeline
 from .normalizer import RangeNormalizer
+
+CNN_ENCODER = "cnn"
+_CNN_MEAN_STD = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)  # from scratch: map [0, 1] to [-1, 1]
 
 
 class PolicyError(RuntimeError):
@@ -63,8 +74,17 @@ def inference_timesteps(config: DiffusionConfig) -> list[int]:
 
 
 def create_backbone(config: EncoderConfig, load_pretrained: bool) -> tuple[nn.Module, int, tuple, tuple]:
-    """The timm image encoder (classifier removed: it returns the pooled CLS token), its square input
-    size and the normalisation mean/std from its own pretrained config."""
+    """The image encoder (a timm model with its classifier removed, returning the pooled CLS token, or
+    the small CNN), its square input size and the normalisation mean/std (a timm model's own pretrained
+    config)."""
+    if config.name == CNN_ENCODER:
+        if config.image_size is None:
+            raise PolicyError("model.encoder.image_size: the cnn encoder needs a square input size (e.g. 64)")
+        try:
+            encoder = ConvEncoder(**{k: tuple(v) if isinstance(v, list) else v for k, v in config.model_kwargs.items()})
+        except (TypeError, ValueError) as err:
+            raise PolicyError(f"model.encoder.model_kwargs: {err}") from None
+        return encoder, config.image_size, *_CNN_MEAN_STD
     if not timm.is_model(config.name):
         raise PolicyError(f"model.encoder.name: timm has no model {config.name!r}")
     kwargs = dict(config.model_kwargs)
@@ -113,22 +133,29 @@ class DiffusionPolicy(nn.Module):
     frames (B, T_o, C, 3, H, W) uint8 RGB, revealed (B, T_o, C) bool, proprio (B, T_o, 7) absolute,
     actions (B, T_p, 7) absolute targets (training only). C = number of cameras the policy sees."""
 
-    def __init__(self, config: PolicyConfig, num_cameras: int, load_pretrained: bool = True):
+    def __init__(self, config: PolicyConfig, num_cameras: int, load_pretrained: bool = True, privileged_dim: int = 0, aux_classes: int = 0):
         super().__init__()
         self.config = config
         model = config.model
         self.num_cameras = num_cameras
         self.obs_history = model.obs_history
         self.action_horizon = model.action_horizon
+        self.joints_relative = model.joint_actions == "relative"
+        self.proprio_history = model.proprio_history or model.obs_history
         width = model.emb_dim
 
-        self.backbone, input_size, mean, std = create_backbone(model.encoder, load_pretrained)
-        if model.grad_checkpointing:
-            self.backbone.set_grad_checkpointing(True)
-        self.images = ImagePipeline(input_size, mean, std, config.augment)
-        self.view_proj = nn.Linear(self.backbone.num_features, width)
+        self.backbone = self.images = self.view_proj = None
+        if num_cameras:
+            self.backbone, input_size, mean, std = create_backbone(model.encoder, load_pretrained)
+            if model.grad_checkpointing:
+                self.backbone.set_grad_checkpointing(True)
+            self.images = ImagePipeline(input_size, mean, std, config.augment)
+            self.view_proj = nn.Linear(self.backbone.num_features, width)
+        self.privileged_proj = nn.Linear(privileged_dim, width) if privileged_dim else None
+        self.privileged_normalizer = RangeNormalizer(privileged_dim) if privileged_dim else None
+        self.aux_head = nn.Linear(width, aux_classes) if aux_classes and num_cameras else None
         self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES, width)
-        self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding else None
+        self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding and num_cameras else None
         self.history_emb = nn.Parameter(torch.zeros(model.obs_history, width))
         self.time_mlp = nn.Sequential(SinusoidalEmbedding(width), nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width))
         self.action_in = nn.Linear(ACTION_DIM, width)
@@ -154,27 +181,47 @@ class DiffusionPolicy(nn.Module):
 
     # --- observation encoding -------------------------------------------------------------------
     def encode_frames(self, frames: torch.Tensor, keep: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(..., 3, H, W) uint8 -> (..., D_enc) CLS embeddings. `keep` (training): False = black frame."""
+        """(..., 3, H, W) uint8 -> (..., D_enc) view embeddings. `keep` (training): False = black frame.
+        Every black frame gets the embedding of one black image, computed once."""
         lead = frames.shape[:-3]
-        pixels = self.images(frames, keep, generator)
-        features = self.backbone(pixels.reshape(-1, *pixels.shape[-3:]))
+        flat = frames.reshape(-1, *frames.shape[-3:])
+        lit = flat.flatten(1).amax(dim=1) > 0
+        if keep is not None:
+            lit &= keep.expand(lead).reshape(-1)
+        black = self.backbone(self.images(torch.zeros_like(flat[:1])))
+        if not lit.any():
+            return black.expand(flat.shape[0], -1).reshape(*lead, -1)
+        seen = self.backbone(self.images(flat[lit], None, generator))
+        features = black.expand(flat.shape[0], -1).clone() if not lit.all() else torch.empty_like(black.expand(flat.shape[0], -1))
+        features[lit] = seen.to(features.dtype)
         return features.reshape(*lead, -1)
 
-    def observation_tokens(self, frame_features: torch.Tensor, proprio: torch.Tensor, revealed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """frame_features (B, T_o, C, D_enc), proprio (B, T_o, 7) absolute, revealed (B, T_o, C) ->
-        tokens (B, T_o * (C + 1), D) and a key padding mask (True = ignore) when masking unrevealed cameras."""
-        batch, steps, cameras, _ = frame_features.shape
-        views = self.view_proj(frame_features)
-        if self.camera_emb is not None:
-            views = views + self.camera_emb[None, None]
-        obs = self.obs_normalizer.normalize(relative.proprio_features(proprio))
-        proprio_tokens = self.proprio_proj(obs)[:, :, None]
-        tokens = torch.cat([views, proprio_tokens], dim=2) + self.history_emb[None, :, None]
-        tokens = tokens.reshape(batch, steps * (cameras + 1), -1)
-        if not self.config.model.mask_unrevealed:
+    def observation_tokens(
+        self, frame_features: torch.Tensor | None, proprio: torch.Tensor, revealed: torch.Tensor, privileged: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """frame_features (B, T_o, C, D_enc) (None without cameras), proprio (B, T_o, 7) absolute,
+        revealed (B, T_o, C), privileged (B, P) -> tokens (B, T_o * C + K [+ 1], D), K the proprio steps
+        read, and a key padding mask (True = ignore) when masking unrevealed cameras."""
+        batch, steps = proprio.shape[:2]
+        recent = proprio[:, -self.proprio_history :]
+        obs = self.obs_normalizer.normalize(relative.proprio_features(recent))
+        parts = [self.proprio_proj(obs) + self.history_emb[None, -self.proprio_history :]]
+        ignore = [torch.zeros(batch, self.proprio_history, dtype=torch.bool, device=proprio.device)]
+        if self.num_cameras:
+            views = self.view_proj(frame_features) + self.history_emb[None, :, None]
+            if self.camera_emb is not None:
+                views = views + self.camera_emb[None, None]
+            parts.insert(0, views.reshape(batch, steps * self.num_cameras, -1))
+            ignore.insert(0, ~revealed.bool().reshape(batch, -1))
+        if self.privileged_proj is not None:
+            if privileged is None:
+                raise PolicyError("this policy is the privileged upper bound: it needs the scene vector")
+            parts.append(self.privileged_proj(self.privileged_normalizer.normalize(privileged))[:, None])
+            ignore.append(torch.zeros(batch, 1, dtype=torch.bool, device=proprio.device))
+        tokens = torch.cat(parts, dim=1)
+        if not (self.config.model.mask_unrevealed and self.num_cameras):
             return tokens, None
-        ignore = torch.cat([~revealed.bool(), torch.zeros(batch, steps, 1, dtype=torch.bool, device=revealed.device)], dim=2)
-        return tokens, ignore.reshape(batch, -1)
+        return tokens, torch.cat(ignore, dim=1)
 
     # --- denoiser -------------------------------------------------------------------------------
     def denoise(self, noisy: torch.Tensor, timesteps: torch.Tensor, tokens: torch.Tensor, ignore: torch.Tensor | None) -> torch.Tensor:
@@ -193,41 +240,65 @@ class DiffusionPolicy(nn.Module):
 
     # --- training -------------------------------------------------------------------------------
     def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
-        """The training loss (epsilon MSE) on one batch; `generator` makes the noise reproducible."""
-        frames, proprio, actions = batch["frames"], batch["proprio"], batch["actions"]
-        size, cameras = frames.shape[0], frames.shape[2]
-        keep = self.images.camera_dropout_mask(size, cameras, frames.device, generator)[:, None] if self.training else None
-        features = self.encode_frames(frames, keep, generator)
-        tokens, ignore = self.observation_tokens(features, proprio, batch["revealed"])
-        target = self.action_normalizer.normalize(relative.actions_to_relative(actions, relative.reference(proprio)))
+        """The training loss (epsilon MSE, plus the weighted auxiliary loss in training) on one batch;
+        `generator` makes the noise reproducible."""
+        proprio, actions = batch["proprio"], batch["actions"]
+        size = proprio.shape[0]
+        features = None
+        if self.num_cameras:
+            frames = batch["frames"]
+            keep = self.images.camera_dropout_mask(size, self.num_cameras, frames.device, generator)[:, None] if self.training else None
+            features = self.encode_frames(frames, keep, generator)
+        tokens, ignore = self.observation_tokens(features, proprio, batch["revealed"], batch.get("privileged"))
+        target = self.action_normalizer.normalize(relative.actions_to_relative(actions, relative.reference(proprio), self.joints_relative))
         noise = torch.randn(target.shape, generator=generator, device=target.device)
         perturbation = torch.randn(target.shape, generator=generator, device=target.device)
         timesteps = torch.randint(0, self.scheduler.config.num_train_timesteps, (size,), generator=generator, device=target.device)
         # Input perturbation: the input carries slightly more noise than the target says (Ning et al.).
         noisy = self.scheduler.add_noise(target, noise + self.config.diffusion.input_perturbation * perturbation, timesteps)
-        return F.mse_loss(self.denoise(noisy, timesteps, tokens, ignore), noise)
+        loss = F.mse_loss(self.denoise(noisy, timesteps, tokens, ignore), noise)
+        if self.training and self.aux_head is not None:
+            loss = loss + self.config.model.aux_loss_weight * self.aux_loss(features, batch["revealed"], batch["aux_label"])
+        return loss
+
+    def aux_loss(self, features: torch.Tensor, revealed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of the scene choice predicted from the mean embedding of the latest step's
+        revealed views (label -1: unknown, ignored)."""
+        views = self.view_proj(features[:, -1])
+        shown = revealed[:, -1].to(views.dtype)[..., None]
+        pooled = (views * shown).sum(1) / shown.sum(1).clamp(min=1.0)
+        logits = self.aux_head(pooled)
+        if bool((labels >= 0).any()):
+            return F.cross_entropy(logits, labels, ignore_index=-1)
+        return logits.sum() * 0.0
 
     # --- inference ------------------------------------------------------------------------------
     @torch.no_grad()
-    def predict_actions(self, frame_features: torch.Tensor, proprio: torch.Tensor, revealed: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def predict_actions(
+        self, frame_features: torch.Tensor | None, proprio: torch.Tensor, revealed: torch.Tensor,
+        generator: torch.Generator | None = None, privileged: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Absolute action chunk (B, T_p, 7) from encoded frames (B, T_o, C, D_enc) and proprio (B, T_o, 7)."""
-        tokens, ignore = self.observation_tokens(frame_features, proprio, revealed)
+        tokens, ignore = self.observation_tokens(frame_features, proprio, revealed, privileged)
         batch = proprio.shape[0]
         x = torch.randn((batch, self.action_horizon, ACTION_DIM), generator=generator, device=proprio.device)
         for t in self.scheduler.timesteps:
             eps = self.denoise(x, t.expand(batch).to(proprio.device), tokens, ignore)
             x = self.scheduler.step(eps, int(t), x).prev_sample
         rel = self.action_normalizer.unnormalize(x)
-        return relative.actions_to_absolute(rel, relative.reference(proprio))
+        return relative.actions_to_absolute(rel, relative.reference(proprio), self.joints_relative)
 
-    def fit_normalizers(self, proprio_windows: np.ndarray, action_windows: np.ndarray) -> None:
-        """Fit once on all training windows: proprio (N, T_o, 7) and actions (N, T_p, 7), absolute."""
-        self.obs_normalizer.fit(relative.proprio_features(proprio_windows))
-        self.action_normalizer.fit(relative.actions_to_relative(action_windows, relative.reference(proprio_windows)))
+    def fit_normalizers(self, proprio_windows: np.ndarray, action_windows: np.ndarray, privileged: np.ndarray | None = None) -> None:
+        """Fit once on all training windows: proprio (N, T_o, 7) and actions (N, T_p, 7), absolute, and
+        the privileged policy's scene vectors (M, P)."""
+        self.obs_normalizer.fit(relative.proprio_features(np.asarray(proprio_windows)[:, -self.proprio_history :]))
+        self.action_normalizer.fit(relative.actions_to_relative(action_windows, relative.reference(proprio_windows), self.joints_relative))
+        if self.privileged_normalizer is not None:
+            self.privileged_normalizer.fit(privileged)
 
     def parameter_groups(self) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
         """(backbone parameters, everything else): they train at different learning rates."""
-        backbone = [p for p in self.backbone.parameters() if p.requires_grad]
+        backbone = [p for p in self.backbone.parameters() if p.requires_grad] if self.backbone is not None else []
         backbone_ids = {id(p) for p in backbone}
         rest = [p for p in self.parameters() if p.requires_grad and id(p) not in backbone_ids]
         return backbone, rest

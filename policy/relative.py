@@ -3,8 +3,9 @@
 Proprioception and actions are 7-vectors [base length, joint 0 .. joint 5] (`panovine.robot.ACTION_DIM`).
 The reference is the latest observed proprioception of the history window. The policy sees, per history
 step, the absolute vector (global context) and the vector minus the reference; it predicts the action
-chunk minus the reference, and inference adds the same reference back. Works on numpy arrays and torch
-tensors alike (leading batch dimensions are allowed).
+chunk minus the reference, and inference adds the same reference back. With `joints_relative=False`
+only the base length is made relative and the joint targets stay absolute angles (`model.joint_actions`).
+Works on numpy arrays and torch tensors alike (leading batch dimensions are allowed).
 """
 
 from __future__ import annotations
@@ -30,11 +31,20 @@ def proprio_features(proprio_history):
     return np.concatenate([proprio_history, relative], axis=-1)
 
 
-def actions_to_relative(actions, ref):
+def _offset(ref, joints_relative: bool):
+    """What is subtracted from every action of a chunk: the reference, or its base length alone."""
+    if joints_relative:
+        return ref[..., None, :]
+    keep = [1.0] + [0.0] * (ACTION_DIM - 1)
+    mask = torch.tensor(keep, dtype=ref.dtype, device=ref.device) if isinstance(ref, torch.Tensor) else np.array(keep, ref.dtype)
+    return (ref * mask)[..., None, :]
+
+
+def actions_to_relative(actions, ref, joints_relative: bool = True):
     """(..., T_p, 7) absolute targets -> relative to `ref` (..., 7)."""
-    return actions - ref[..., None, :]
+    return actions - _offset(ref, joints_relative)
 
 
-def actions_to_absolute(relative_actions, ref):
+def actions_to_absolute(relative_actions, ref, joints_relative: bool = True):
     """The inverse of actions_to_relative."""
-    return relative_actions + ref[..., None, :]
+    return relative_actions + _offset(ref, joints_relative)

@@ -88,19 +88,28 @@ class PolicyRunner:
         self.encoder_passes += frames.shape[0] * (frames.shape[1] if frames.dim() == 5 else 1)
         return self.policy.encode_frames(frames)
 
+    @property
+    def needs_scene_vector(self) -> bool:
+        """The privileged upper bound: `step` needs the simulator's scene vector."""
+        return self.info.privileged_dim > 0
+
     @torch.no_grad()
-    def step(self, obs: Observation, predict: bool = True) -> ActionChunk | None:
+    def step(self, obs: Observation, predict: bool = True, scene_vector: np.ndarray | None = None) -> ActionChunk | None:
         """Add `obs` to the history and (unless `predict` is False: a tick that keeps executing an
         earlier chunk) predict the next chunk, without the actions already due by the clock. Call on
-        every policy tick, predicting or not, so the history is spaced as in training."""
+        every policy tick, predicting or not, so the history is spaced as in training. Only the
+        privileged policy takes (and needs) `scene_vector`."""
         started = time.perf_counter()
-        if obs.frames.shape[0] <= max(self.cameras):
+        if self.cameras and obs.frames.shape[0] <= max(self.cameras):
             raise PolicyError(f"observation has {obs.frames.shape[0]} cameras; the policy reads camera {max(self.cameras)}")
+        if self.needs_scene_vector and scene_vector is None:
+            raise PolicyError("this is the privileged policy: it needs the simulator's scene vector")
         frames = torch.from_numpy(np.ascontiguousarray(obs.frames[self.cameras])).permute(0, 3, 1, 2).to(self.device)
+        encode = self.cache_embeddings and bool(self.cameras)
         entry = _HistoryEntry(
             t=float(obs.t),
             frames=None if self.cache_embeddings else frames,
-            features=self._encode(frames) if self.cache_embeddings else None,
+            features=self._encode(frames) if encode else None,
             proprio=torch.from_numpy(obs.proprio.vector()).to(self.device),
             revealed=torch.from_numpy(np.asarray(obs.camera_revealed)[self.cameras]).to(self.device),
         )
@@ -110,15 +119,19 @@ class PolicyRunner:
             self._history.append(entry)
         if not predict:
             return None
-        if self.cache_embeddings:
-            features = torch.stack([e.features for e in self._history])
-        else:
-            features = self._encode(torch.stack([e.frames for e in self._history]))
+        features = None
+        if self.cameras:
+            stacked = torch.stack([e.features for e in self._history]) if self.cache_embeddings else self._encode(torch.stack([e.frames for e in self._history]))
+            features = stacked[None]
+        privileged = None
+        if self.needs_scene_vector:
+            privileged = torch.as_tensor(np.asarray(scene_vector, np.float32), device=self.device)[None]
         actions = self.policy.predict_actions(
-            features[None],
+            features,
             torch.stack([e.proprio for e in self._history])[None],
             torch.stack([e.revealed for e in self._history])[None],
             self._generator,
+            privileged,
         )[0].cpu().numpy()
         chunk = ActionChunk(entry.t + self.period * np.arange(len(actions)), actions)
         self.latencies_ms.append(1e3 * (time.perf_counter() - started))

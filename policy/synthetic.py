@@ -1,7 +1,9 @@
 """Small synthetic demonstration stores, written with the real recorder, for tests and benchmarks that
 must not depend on the simulator: the body grows steadily and steers in a few sparse, decisive steps
 (like a teleoperator), cameras reveal with length, and each camera's frame shows a bar whose position
-follows the commanded steering, so images carry the information the actions need.
+follows the commanded steering, so images carry the information the actions need. Each episode's
+info names the side of its first turn as a scene choice (`layout: {side: left|right}`) and carries a
+matching `scene_vector`, like the simulator's episodes (auxiliary labels, the privileged policy).
 """
 
 from __future__ import annotations
@@ -17,6 +19,11 @@ GROWTH_SPEED = 0.1  # m/s
 CAMERA_SPACING = 0.3  # m of deployed length between camera reveals
 
 
+def first_turn_sign(seed: int) -> float:
+    """+1 or -1: the direction of the first turn of episode `seed` (the draw synthetic_episode makes)."""
+    return 1.0 if seed % 2 == 0 else -1.0
+
+
 def synthetic_episode(seed: int, frames: int, image_size: tuple[int, int], control_hz: float = 15.0):
     """Yield (Observation, PositionAction) pairs of one episode."""
     rng = np.random.default_rng(seed)
@@ -26,10 +33,12 @@ def synthetic_episode(seed: int, frames: int, image_size: tuple[int, int], contr
     length = 0.2
     steer_at = set(rng.choice(np.arange(10, max(11, frames - 10)), size=3, replace=False).tolist())
     columns = np.arange(width)[None, :]
+    first = min(steer_at)
     for i in range(frames):
         if i in steer_at:
             joint = int(rng.integers(NUM_JOINTS))
-            targets[joint] = np.clip(targets[joint] + rng.choice([-0.4, 0.4]), -0.9, 0.9)
+            turn = 0.4 * first_turn_sign(seed) if i == first else rng.choice([-0.4, 0.4])
+            targets[joint] = np.clip(targets[joint] + turn, -0.9, 0.9)
         joints += 0.3 * (targets - joints)  # first-order lag towards the targets
         length += GROWTH_SPEED / control_hz
         revealed = length > 0.2 + CAMERA_SPACING * np.arange(NUM_CAMERAS)
@@ -56,5 +65,7 @@ def write_synthetic_store(path: str | Path, episodes: int = 2, frames: int = 40,
             with writer.episode(task, seed + e) as recording:
                 for obs, action in synthetic_episode(seed + e, frames, image_size):
                     recording.add(obs, action)
-                recording.finish(success=True)
+                sign = first_turn_sign(seed + e)
+                layout = {"side": "left" if sign > 0 else "right"}
+                recording.finish(success=True, info={"layout": layout, "scene_vector": [sign, 0.5]})
     return Path(path)

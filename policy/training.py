@@ -122,7 +122,10 @@ class _Log:
 
 
 def _checkpoint_info(config: PolicyConfig, data: PolicyData, step: int, epoch: int) -> CheckpointInfo:
-    return CheckpointInfo(config, data.cameras, data.camera_names, data.image_size, data.control_hz, step=step, epoch=epoch)
+    return CheckpointInfo(
+        config, data.cameras, data.camera_names, data.image_size, data.control_hz, step=step, epoch=epoch,
+        privileged_dim=data.privileged_dim, aux_classes=data.aux_classes,
+    )
 
 
 def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, device: str | None = None, progress: bool = True) -> TrainResult:
@@ -144,7 +147,10 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
 
     torch.manual_seed(config.train.seed)
     data = load_policy_data(config)
-    policy = DiffusionPolicy(config, num_cameras=len(data.cameras), load_pretrained=not resume)
+    policy = DiffusionPolicy(
+        config, num_cameras=len(data.cameras), load_pretrained=not resume,
+        privileged_dim=data.privileged_dim, aux_classes=data.aux_classes,
+    )
     start_epoch, step = 0, 0
     if resume:
         info = read_info(latest)
@@ -160,7 +166,11 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
         if ema is not None and (latest / "ema.safetensors").is_file():
             load_weights(ema.model, latest / "ema.safetensors")
 
-    sampler = WindowSampler(data.train.windows.steering, config.data.rebalance_ratio, config.train.seed, env.rank, env.world_size)
+    windows = data.train.windows
+    sampler = WindowSampler(
+        windows.steering, config.data.rebalance_ratio, config.train.seed, env.rank, env.world_size,
+        windows.decisive, config.data.decisive_weight,
+    )
     pin = target.type == "cuda"
     train_loader = make_loader(data.train, config.train.batch_size, config.data.num_workers, sampler, pin)
     val_loader = make_loader(data.val, config.train.batch_size, config.data.num_workers, None, pin) if env.is_main else None
@@ -183,7 +193,7 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
     if env.is_main and progress:
         tqdm.write(
             f"train: {summary['train_episodes']} episodes, {summary['train_windows']} windows "
-            f"({summary['steering_windows']} steering, {summary['growth_windows']} growth; "
+            f"({summary['steering_windows']} steering of which {summary['decisive_windows']} decisive, {summary['growth_windows']} growth; "
             f"rebalance ratio {config.data.rebalance_ratio}, drawn {summary['steering_share_drawn']:.2f}); "
             f"validation: {summary['val_episodes']} episodes, {summary['val_windows']} windows"
         )

@@ -46,6 +46,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
                       help=f"view size (default {DEFAULT_VIEW_SIZE[0]}x{DEFAULT_VIEW_SIZE[1]})")
     view.set_defaults(func=run_view)
 
+    sheet = actions.add_parser("sheet", help="write a contact sheet of an expert episode: every view at evenly spaced moments",
+                               description="Run the scripted expert and write what every camera sees at ROWS evenly spaced "
+                                           "moments, one row each; views with an object of --role in sight are framed green.")
+    _scene_arguments(sheet)
+    sheet.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    sheet.add_argument("--rows", type=positive_int_arg, default=8, help="moments from the start to the end (default 8)")
+    sheet.add_argument("--role", default="target", help="objects whose visibility is marked (default target)")
+    sheet.add_argument("--out", type=Path, default=Path("sheet.png"), help="PNG to write (default sheet.png)")
+    sheet.add_argument("--size", type=image_size_arg, default=(64, 64), metavar="HxW", help="view size (default 64x64, as the policy sees)")
+    sheet.set_defaults(func=run_sheet)
+
     collect = actions.add_parser("collect", help="record scripted-expert demonstrations into a store",
                                  description="Record expert demonstrations at 15 Hz into a demonstration store "
                                              "(created, or appended to when it exists).")
@@ -54,6 +65,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     collect.add_argument("--out", type=Path, required=True, help="the store (.zarr directory)")
     collect.add_argument("--seed-start", type=int, default=0, help="seed of the first episode; the rest follow (default 0)")
     collect.add_argument("--workers", type=positive_int_arg, default=1, help="parallel processes (default 1)")
+    collect.add_argument("--layouts", choices=("cycle", "draw"), default="cycle",
+                         help="cycle: episode SEED takes layout number SEED of a cycle through every combination of "
+                              "the scene's options (balanced demonstrations; --pick still forces a choice); "
+                              "draw: each seed draws its own (default cycle)")
     collect.add_argument("--size", type=image_size_arg, default=DEFAULT_LEARNING_SIZE, metavar="HxW",
                          help=f"view size (default {DEFAULT_LEARNING_SIZE[0]}x{DEFAULT_LEARNING_SIZE[1]})")
     collect.set_defaults(func=run_collect)
@@ -91,10 +106,14 @@ def _picks(args: argparse.Namespace) -> dict[str, str]:
 
 def _robot(args: argparse.Namespace, seed: int, render: bool, size=DEFAULT_LEARNING_SIZE):
     from panovine.sim.robot import SimRobot
+    from panovine.sim.scenes import SceneSpec, cycled_picks
 
     try:
+        picks = _picks(args)
+        if getattr(args, "layouts", "draw") == "cycle":
+            picks = {**cycled_picks(SceneSpec.load(args.task), seed, demonstration=not args.held_out), **picks}
         return SimRobot(task=args.task, seed=seed, image_size=size, render_backend=args.backend, render=render,
-                        demonstration=not args.held_out, picks=_picks(args))
+                        demonstration=not args.held_out, picks=picks)
     except ModelConfigError as err:
         raise CommandError(str(err)) from None
 
@@ -130,6 +149,17 @@ def run_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_sheet(args: argparse.Namespace) -> int:
+    from panovine.sim.contact_sheet import contact_sheet
+
+    picture = contact_sheet(lambda render: _robot(args, args.seed, render=render, size=args.size), args.rows, args.role)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(args.out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
+        raise CommandError(f"cannot write {args.out}")
+    print(f"{args.out}: {args.rows} moments of {args.task} seed {args.seed}")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------- collect
 def store_meta(robot, size: tuple[int, int]):
     from panovine.episodes import StoreMeta
@@ -157,7 +187,8 @@ def _record_episode(job: tuple) -> tuple[int, str, dict]:
         with writer.episode(task=robot.spec.name, seed=seed) as episode:
             result = run_expert(robot, on_step=episode.add)
             info = {"failure": result.status.failure, "duration_s": round(result.status.t, 3),
-                    "layout": result.picks, "buckles": result.buckles, "renderer": robot.render_backend}
+                    "layout": result.picks, "buckles": result.buckles, "renderer": robot.render_backend,
+                    "scene_vector": robot.scene_vector().tolist()}
             episode.finish(success=result.status.success, info=info)
     return seed, part, {"success": result.status.success, "failure": result.status.failure, "wall": result.wall_seconds}
 

@@ -9,7 +9,15 @@ A plan is a list of steps, carried out in order:
   correct once more if backlash or a blocked body left it off; `aim: {joint: J, heading_deg: H}`
   does the same for a direction of the tip in the horizontal plane (degrees from +x towards +y);
 - `bend: {joint: J, angle_deg: A}`: stop growing and move joint J to A (a pitch lift, say); a joint
-  the scene blocks is left where it stopped.
+  the scene blocks is left where it stopped;
+- `track: {role: R}`: grow until the task ends, and steer only on what the cameras show: while an
+  object of role R is in view of a revealed camera (`panovine.sim.visibility`), turn the most distal
+  yaw joint that is out of the tube a little towards it every step, growing slower while the turn
+  still to go is large; with nothing in view, hold the joints and grow on. It is a function of the
+  views and the body alone (no memory of where the object was), so a policy that sees the same can
+  learn it.
+Aims and bends turn the joint at most `rate_deg` per second (default `TURN_RATE_DEG`, like an
+operator's stick), not in one jump, so that a turn spans many control steps.
 POINT and REGION may carry `varies_with` / `offset` like scene items, so they follow the episode's
 layout (a privileged expert knows where the obstacle is). A joint that is not out of the tube yet is
 first grown out. Output: one `PositionAction` per call, meant for 15 Hz.
@@ -24,6 +32,7 @@ import numpy as np
 from panovine.robot import PositionAction
 from panovine.robot_model import ModelConfigError, YamlFields
 from panovine.sim.scenes import Placement, Region, SceneInstance
+from panovine.sim.visibility import in_view, object_sample_points
 
 CRUISE = 0.85  # fraction of the tip's speed limit that the expert feeds
 _SETTLE_SPEED = np.deg2rad(1.0)  # rad/s: a joint slower than this has settled
@@ -33,6 +42,11 @@ _CORRECTIONS = 2
 _STALL_PATIENCE = 0.5  # s of stalled tip before the expert backs off
 _BACK_OFF = 0.12  # m it retracts before steering again
 _RECOVERIES = 3
+TURN_RATE_DEG = 10.0  # deg/s an aim or bend turns its joint: an operator's stick, not a jump
+_TRACK_RATE_DEG = 8.0
+_TRACK_SLOW_ABOVE_DEG = 5.0  # a track grows slower while more than this is still to turn
+_TRACK_SLOW = 0.3  # share of the cruise feed while turning
+_OUT_OF_TUBE = 0.05  # m a joint must be out before a track turns it
 
 
 @dataclass(frozen=True)
@@ -49,12 +63,22 @@ class Aim:
     joint: int
     at: np.ndarray | None = None  # a point the tip's path must pass through
     heading: np.ndarray | None = None  # or a horizontal direction for the tip
+    rate: float = np.deg2rad(TURN_RATE_DEG)  # rad/s
 
 
 @dataclass(frozen=True)
 class Bend:
     joint: int
     angle: float
+    rate: float = np.deg2rad(TURN_RATE_DEG)
+
+
+@dataclass(frozen=True)
+class Track:
+    """Grow to the end, turning towards objects of `role` while a camera sees one."""
+
+    role: str
+    rate: float = np.deg2rad(_TRACK_RATE_DEG)  # rad/s
 
 
 @dataclass(frozen=True)
@@ -64,7 +88,7 @@ class Retract:
     length: float
 
 
-Step = GrowUntil | Aim | Bend
+Step = GrowUntil | Aim | Bend | Track
 
 
 def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
@@ -84,10 +108,14 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
             raise fields.error("joint", f"joint {j} is a {joint_axes[j]} joint; aim needs a {axis} joint")
         return j
 
+    def rate(fields: YamlFields, default: float) -> float:
+        return float(np.deg2rad(fields.number("rate_deg", default, minimum=0.1)))
+
+    roles = {o.role for o in spec.objects}
     for fields in plan.sub_items("steps"):
-        kinds = [k for k in ("grow_until", "aim", "bend") if fields.has(k)]
+        kinds = [k for k in ("grow_until", "aim", "bend", "track") if fields.has(k)]
         if len(kinds) != 1:
-            raise fields.error(None, "each step needs exactly one of grow_until, aim, bend")
+            raise fields.error(None, "each step needs exactly one of grow_until, aim, bend, track")
         step = fields.sub(kinds[0])
         if kinds[0] == "grow_until":
             if step.has("tip_in"):
@@ -106,15 +134,22 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
             j = joint(step, "yaw")
             if step.has("at") == step.has("heading_deg"):
                 raise step.error(None, "give exactly one of at, heading_deg")
+            turn_rate = rate(step, TURN_RATE_DEG)
             if step.has("at"):
-                steps.append(Aim(joint=j, at=placed(step, "at")))
+                steps.append(Aim(joint=j, at=placed(step, "at"), rate=turn_rate))
             else:
                 angle = np.deg2rad(step.number("heading_deg"))
                 direction = np.array([np.cos(angle), np.sin(angle), 0.0])
                 placement = Placement.read(step, spec.choices, spec.offsets)
-                steps.append(Aim(joint=j, heading=scene.transform.direction(direction, placement)))
+                steps.append(Aim(joint=j, heading=scene.transform.direction(direction, placement), rate=turn_rate))
+        elif kinds[0] == "bend":
+            angle = float(np.deg2rad(step.number("angle_deg")))
+            steps.append(Bend(joint=joint(step, None), angle=angle, rate=rate(step, TURN_RATE_DEG)))
         else:
-            steps.append(Bend(joint=joint(step, None), angle=float(np.deg2rad(step.number("angle_deg")))))
+            role = step.text("role")
+            if role not in roles:
+                raise step.error("role", f"no object has role {role!r}")
+            steps.append(Track(role=role, rate=rate(step, _TRACK_RATE_DEG)))
         step.finish()
         fields.finish()
     plan.finish()
@@ -138,10 +173,14 @@ class ScriptedExpert:
         self.index = 0
         self.targets = self.physics.q.copy()  # hold the joints as the episode found them
         self.recoveries = 0
+        self._aspect = robot.image_size[0] / robot.image_size[1]  # what the views frame
         self._step_started: float | None = None
         self._step_length = 0.0
         self._corrections = 0
         self._stalled_since: float | None = None
+        self._goal = 0.0  # where the current aim or bend turns its joint to
+        self._last_call: float | None = None
+        self._dt = 1.0 / 15.0  # s since the previous call (control steps are meant to be 15 Hz)
 
     @property
     def step(self) -> Step | Retract | None:
@@ -149,6 +188,9 @@ class ScriptedExpert:
 
     def act(self) -> PositionAction:
         physics = self.physics
+        if self._last_call is not None:
+            self._dt = min(max(physics.t - self._last_call, 0.0), 0.2)
+        self._last_call = physics.t
         length = physics.odometer_length  # hold the spool unless a step grows or retracts
         while (step := self.step) is not None:
             if self._step_started is None:
@@ -167,6 +209,9 @@ class ScriptedExpert:
                     continue
                 length = self._feed()
                 break
+            if isinstance(step, Track):
+                length = self._track(step)
+                break
             if physics.length < physics.model.joints[step.joint].s + 0.03:
                 length = self._feed()  # grow the joint out of the tube first
                 break
@@ -182,9 +227,9 @@ class ScriptedExpert:
         self._corrections = 0
         self._stalled_since = None
         if isinstance(step, Bend):
-            self.targets[step.joint] = self._clip(step.joint, step.angle)
+            self._goal = self._clip(step.joint, step.angle)
         elif isinstance(step, Aim):
-            self.targets[step.joint] = self._clip(step.joint, self.physics.q[step.joint] + self._aim_correction(step))
+            self._goal = self._clip(step.joint, self.physics.q[step.joint] + self._aim_correction(step))
 
     def _next(self) -> None:
         self.index += 1
@@ -223,6 +268,10 @@ class ScriptedExpert:
         """Drive the step's joint; True once it is done."""
         physics = self.physics
         j = step.joint
+        if self.targets[j] != self._goal:
+            self.targets[j] = _toward(self.targets[j], self._goal, step.rate * self._dt)
+            self._step_started = physics.t  # settling and its timeout count from the end of the turn
+            return False
         settled = abs(physics.motor_speed[j]) < _SETTLE_SPEED and physics.t - self._step_started > 0.3
         timed_out = physics.t - self._step_started > _STEP_TIMEOUT
         if not (settled or timed_out):
@@ -234,9 +283,34 @@ class ScriptedExpert:
         if abs(error) <= _AIM_TOLERANCE or self._corrections >= _CORRECTIONS:
             return True
         self._corrections += 1
-        self.targets[j] = self._clip(j, self.targets[j] + error)
+        self._goal = self._clip(j, self.targets[j] + error)
         self._step_started = physics.t
         return False
+
+    def _track(self, step: Track) -> float:
+        """One step of a `track`: the spool target, after turning towards what is in view."""
+        physics = self.physics
+        feed = self._feed()
+        in_sight = [
+            o for o in physics.objects
+            if o.role == step.role and not o.knocked_over
+            and in_view(physics, physics.model, object_sample_points(o), self._aspect).any()
+        ]
+        joints = physics.model.joints
+        out = [j for j, spec in enumerate(joints) if spec.axis == "yaw" and physics.length >= spec.s + _OUT_OF_TUBE]
+        if not in_sight or not out:
+            return feed
+        tip = physics.tip()
+        goal_point = min((o.shape().center for o in in_sight), key=lambda c: float(np.linalg.norm(c - tip)))
+        for j in reversed(out):  # the most distal joint that can make the whole turn, else the first
+            goal = physics.q[j] + self._aim_correction(Aim(joint=j, at=goal_point))
+            if abs(goal) <= joints[j].limit or j == out[0]:
+                break
+        goal = self._clip(j, goal)
+        self.targets[j] = _toward(self.targets[j], goal, step.rate * self._dt)
+        if abs(goal - physics.q[j]) > np.deg2rad(_TRACK_SLOW_ABOVE_DEG):
+            return physics.odometer_length + _TRACK_SLOW * (feed - physics.odometer_length)
+        return feed
 
     def _aim_correction(self, step: Aim) -> float:
         """How far to turn joint `step.joint` so that the tip's path passes through `step.at` (or
@@ -280,6 +354,10 @@ class ScriptedExpert:
         waiting = physics.payout / 2 - physics.slack - physics.length
         speed = CRUISE * physics.tip_speed_limit()
         return physics.odometer_length + max(0.0, speed / physics.config.spool_gain - max(waiting, 0.0))
+
+
+def _toward(value: float, goal: float, step: float) -> float:
+    return float(value + np.clip(goal - value, -step, step))
 
 
 def _wrap(angle: float) -> float:

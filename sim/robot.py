@@ -33,7 +33,7 @@ from panovine.robot import Observation, PositionAction, Proprio, RateAction, Rob
 from panovine.robot_model import RobotModel
 from panovine.sim.geometry import ShapeSet
 from panovine.sim.physics import EpisodeParams, PhysicsConfig, VinePhysics
-from panovine.sim.scenes import SceneSpec, draw_scene
+from panovine.sim.scenes import SceneSpec, draw_scene, scene_vector
 from panovine.sim.task import TaskStatus, judge
 from panovine.sim.views import body_primitives, body_tube, camera_set, scene_primitives
 
@@ -146,6 +146,10 @@ class SimRobot(Robot):
     def task_status(self) -> TaskStatus:
         """Success or the failure reason, latched at the first verdict; `t` is the time of it."""
         return self._status if self._status.done else TaskStatus(False, False, None, self.physics.t)
+
+    def scene_vector(self) -> np.ndarray:
+        """The privileged description of this episode's scene (`panovine.sim.scenes.scene_vector`)."""
+        return scene_vector(self.scene)
 
     def render(self) -> np.ndarray:
         """(19, H, W, 3) uint8 views of the current state, camera brightness applied."""

@@ -401,6 +401,40 @@ class Transform:
         return self.spec.choices[placement.varies_with].options[self.picks[placement.varies_with]].mirror_axis is not None
 
 
+def cycled_picks(spec: SceneSpec, index: int, demonstration: bool = True) -> dict[str, str]:
+    """Layout number `index` of a cycle through every combination of the scene's options (held-out
+    ones skipped for demonstrations): the first choice changes fastest, so any run of consecutive
+    indices covers the combinations as evenly as its length allows (demonstrations balanced over the
+    scene, not left to the draws)."""
+    picks = {}
+    for name, choice in spec.choices.items():
+        options = [o for o in choice.options if not (demonstration and o in choice.held_out)]
+        picks[name] = options[index % len(options)]
+        index //= len(options)
+    return picks
+
+
+def scene_vector_names(spec: SceneSpec) -> list[str]:
+    """What each entry of `scene_vector` means."""
+    names = [f"{name}={option}" for name, choice in spec.choices.items() for option in choice.options]
+    names += [f"offset {name} {axis}" for name in spec.offsets for axis in "xyz"]
+    names += [f"{o.name} {what}" for o in spec.objects for what in ("x", "y", "present")]
+    return names
+
+
+def scene_vector(scene: SceneInstance) -> np.ndarray:
+    """The privileged description of a drawn scene, one fixed-length vector per scene spec: per choice
+    a one-hot of the option drawn (held-out options included), per shared offset its three values, per
+    object of the spec the centre of its footprint and whether it is present. Only the privileged
+    upper bound of the benchmark reads it; a vision policy must find the same out from its views."""
+    spec = scene.spec
+    parts = [[1.0 if scene.picks[name] == option else 0.0 for option in choice.options] for name, choice in spec.choices.items()]
+    parts += [list(scene.transform.offsets[name]) for name in spec.offsets]
+    placed = {o.name: o.start_xy for o in scene.objects}
+    parts += [[*placed[o.name], 1.0] if o.name in placed else [0.0, 0.0, 0.0] for o in spec.objects]
+    return np.array([v for part in parts for v in part], np.float32)
+
+
 def draw_scene(spec: SceneSpec, rng: np.random.Generator, demonstration: bool = True,
                fixed_picks: dict[str, str] | None = None) -> SceneInstance:
     """One randomised instance. `demonstration=True` never draws held-out options; `fixed_picks`

@@ -1,5 +1,6 @@
 """The scripted expert solves both tasks (a few seeds here; `bench/sim_speed.py` and `panovine sim
-expert` measure 20), and the open-loop replay of one of its trajectories mostly fails elsewhere."""
+expert` measure 20), turns its joints at an operator's rate, steers on reach only while a camera sees
+the target, and the open-loop replay of one of its trajectories mostly fails elsewhere."""
 
 from __future__ import annotations
 
@@ -7,8 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
+from panovine.sim.expert import TURN_RATE_DEG
 from panovine.sim.robot import SimRobot
-from panovine.sim.rollout import replay, run_expert
+from panovine.sim.rollout import CONTROL_HZ, replay, run_expert
+from panovine.sim.visibility import in_view, object_sample_points
 
 
 @pytest.mark.parametrize("seed", [3, 4])
@@ -18,10 +21,30 @@ def test_expert_finishes_the_course(seed):
     assert result.status.t < SimRobot("course", seed=seed, render=False).spec.time_limit
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_expert_knocks_over_the_reach_target(seed):
-    result = run_expert(SimRobot("reach", seed=seed, render=False))
+@pytest.mark.parametrize("placement", ["right_far", "right_near", "ahead", "left_near", "left_far"])
+def test_expert_knocks_over_the_reach_target_at_every_placement(placement):
+    result = run_expert(SimRobot("reach", seed=2, render=False, picks={"placement": placement}))
     assert result.status.success, result.status
+
+
+@pytest.mark.parametrize("placement", ["right_far", "left_near", "ahead"])
+def test_reach_expert_steers_only_while_a_camera_sees_the_target(placement):
+    robot = SimRobot("reach", seed=5, render=False, picks={"placement": placement})
+    (target,) = [o for o in robot.physics.objects if o.role == "target"]
+    seen = []
+    result = run_expert(robot, on_step=lambda obs, action: seen.append(
+        bool(in_view(robot.physics, robot.model, object_sample_points(target)).any())))
+    assert result.status.success, result.status
+    seen = np.array(seen)
+    turned = np.any(np.abs(np.diff(result.actions[:, 1:], axis=0)) > 1e-7, axis=1)
+    # a joint target moves only on a step where the target was in view (nothing remembered)...
+    assert not (turned & ~seen[1:]).any()
+    if placement == "ahead":  # ... so straight ahead, in every camera's blind cone, it never turns
+        assert not turned.any() and not seen.any()
+    else:  # ... and it turns a little at a time, over many steps
+        assert turned.sum() > 15 and seen.mean() > 0.1
+        step = np.abs(np.diff(result.actions[:, 1:], axis=0)).max()
+        assert step <= np.deg2rad(8.0) / CONTROL_HZ + 1e-6
 
 
 def test_expert_also_knocks_over_the_held_out_object():
@@ -30,13 +53,17 @@ def test_expert_also_knocks_over_the_held_out_object():
     assert run_expert(robot).status.success
 
 
-def test_expert_grows_mostly_and_steers_sparsely():
+def test_expert_grows_mostly_and_turns_at_an_operators_rate():
     robot = SimRobot("course", seed=3, render=False)
     actions = run_expert(robot).actions
     joints = actions[:, 1:]
-    moving = np.any(np.abs(np.diff(joints, axis=0)) > 1e-6, axis=1)
-    # joint targets change in a handful of decisive steps, not continuously
-    assert moving.mean() < 0.02
+    change = np.abs(np.diff(joints, axis=0))
+    moving = np.any(change > 1e-6, axis=1)
+    # a few turns, each spread over many steps at the turn rate, never a jump
+    onsets = np.count_nonzero(moving[1:] & ~moving[:-1]) + int(moving[0])
+    assert 5 <= onsets <= 25
+    assert change.max() <= np.deg2rad(TURN_RATE_DEG) / CONTROL_HZ + 1e-6
+    assert moving.mean() < 0.25
     growing = np.diff(actions[:, 0]) > 1e-4
     assert growing.mean() > 0.6
     # and the expert never buckles the base by feeding faster than the tip can grow

@@ -141,3 +141,38 @@ def test_expert_plan_errors_name_the_key():
 def test_unknown_scene_name_is_a_clear_error():
     with pytest.raises(ModelConfigError, match="no scene named 'maze'"):
         SceneSpec.load("maze")
+
+
+def test_cycled_picks_cover_every_combination_evenly_and_never_a_held_out_option():
+    from panovine.sim.scenes import cycled_picks
+
+    combos = [tuple(sorted(cycled_picks(REACH, i).items())) for i in range(60)]
+    placements = REACH.choices["placement"].options
+    kinds = [k for k in REACH.choices["target_kind"].options if k not in REACH.choices["target_kind"].held_out]
+    assert len(set(combos[:15])) == len(placements) * len(kinds) == 15  # one full cycle, all distinct
+    counts = {c: combos.count(c) for c in set(combos)}
+    assert set(counts.values()) == {4}  # 60 = 4 cycles
+    assert all(dict(c)["target_kind"] != "panel" for c in combos)
+    # any 5 consecutive episodes see all 5 placements; evaluation may cycle the held-out object in
+    assert {cycled_picks(REACH, i)["placement"] for i in range(1000, 1005)} == set(placements)
+    assert "panel" in {cycled_picks(REACH, i, demonstration=False)["target_kind"] for i in range(20)}
+    sides = [cycled_picks(COURSE, i)["end_side"] for i in range(20)]
+    assert sides.count("left") == sides.count("right") == 10
+
+
+def test_scene_vector_describes_the_draw_in_a_fixed_layout():
+    from panovine.sim.scenes import scene_vector, scene_vector_names
+
+    names = scene_vector_names(REACH)
+    a = draw_scene(REACH, np.random.default_rng(1), fixed_picks={"placement": "left_far", "target_kind": "can"})
+    b = draw_scene(REACH, np.random.default_rng(1), fixed_picks={"placement": "right_near", "target_kind": "can"})
+    va, vb = scene_vector(a), scene_vector(b)
+    assert va.shape == vb.shape == (len(names),)
+    assert va[names.index("placement=left_far")] == 1 and va[names.index("placement=right_near")] == 0
+    assert vb[names.index("placement=right_near")] == 1
+    one_hot = [i for i, n in enumerate(names) if n.startswith("placement=")]
+    assert va[one_hot].sum() == 1
+    (can,) = [o for o in a.objects if o.name == "can"]
+    assert va[names.index("can x")] == pytest.approx(can.start_xy[0]) and va[names.index("can present")] == 1
+    assert va[names.index("bottle present")] == 0
+    assert va[names.index("offset target x")] == pytest.approx(a.transform.offsets["target"][0])

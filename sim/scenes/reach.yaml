@@ -48,10 +48,8 @@ failures:  # grown past every placement without knocking the object over
   - reason: missed
     tip_in: {center: [1.5, -1.9, 0.5], half: [2.5, 0.5, 0.6]}
 
+# The expert steers only on what the cameras show (panovine.sim.expert, `track`): it grows, and while
+# the object is in view of a revealed camera it turns the most distal free yaw joint a little towards it.
 expert:
   steps:
-    - grow_until: {length: 1.5}
-    - aim: {joint: 0, at: [0.0, 0.0, 0.08], varies_with: placement, offset: target}
-    - grow_until: {length: 1.75}
-    - aim: {joint: 0, at: [0.0, 0.0, 0.08], varies_with: placement, offset: target}
-    - grow_until: {done: true}
+    - track: {role: target}
