@@ -1,14 +1,19 @@
-"""`BusClient`: the host's view of the lead MCU and, through it, the six local units.
+"""`BusClient`: the host's view of the lead MCU and, through it, the six local units. Transport only: it
+speaks the protocol in its own units (motor commands per node and channel, millivolts, ticks); joint
+angles, limits and pressure scales are the layers on top (`JointController`, `PressureScale`).
 
-    with BusClient("/dev/ttyACM0", config=RobotConfig.load("robot.yaml")) as bus:
-        bus.send_joint_commands(JointController(bus.config).position(angles))
+    with BusClient("/dev/ttyACM0") as bus:
+        bus.send_motor_commands(JointController(config).position(angles).motors)
         snap = bus.next_snapshot(timeout=0.1)
 
 - `connect()` (or entering the `with` block) opens the port and runs the HELLO handshake: the lead's
   schema hash and protocol version must equal this host's, otherwise `SchemaMismatch` names both hashes.
-- Commands: JOINT_COMMANDS (from `JointController`'s per-motor commands; every motor not named brakes),
-  PRESSURE_SETPOINT (kPa through the config's `PressureScale`), and the acknowledged requests ESTOP,
+- Commands: JOINT_COMMANDS (per-motor `MotorCommand`s; every motor not named brakes),
+  PRESSURE_SETPOINT (millivolts at the regulator's input), and the acknowledged requests ESTOP,
   CLEAR_ESTOP, SET_CONFIG and SET_NODE_CONFIG, which wait for the lead's ACK and raise on refusal.
+- Packet spec: a lead of another spec fails the handshake (`SchemaMismatch` names both hashes and says to
+  reflash); locals of another spec, which the lead does not poll, are listed by `node_spec_mismatches()`
+  (node, hash, what to do), and `fault` holds why a re-handshake after a reconnect failed.
 - Settings: HELLO_REPLY carries the lead's bus settings (`hello.config`, a protocol BusConfig) and every
   node's stored settings from its last PONG (`hello.nodes[k - 1].config`). `bus_config()` and
   `node_config(node)` read them back from the lead now; `set_config(cycle_period_us=2000)` and
@@ -30,6 +35,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import enum
 import random
 import threading
 import time
@@ -39,15 +45,31 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from panovine import protocol as wire
-from panovine.host.config import RobotConfig
-from panovine.host.joint_control import JointCommands, JointController, MotorCommand, MotorMode
-from panovine.host.pressure import PressureScale, PressureSetpoint
 from panovine.host.serial_link import DEFAULT_BAUDRATE, LinkDown, LinkError, RawCallback, ReceivedPacket, SerialLink
 from panovine.robot import NUM_LOCAL_UNITS
 
-DUTY_FULL_SCALE = 10_000  # the spec's duty unit: 1/10000 of full scale
+DUTY_PER_COUNT = wire.MotorCommand.SCALES["duty"]  # full scale per count of a duty field (the spec says)
 MOTORS_PER_NODE = wire.SPEC.constants["motors_per_node"]
-SPEC_MISMATCH_ADVICE = "firmware and host were built from different packet specs — reflash or update"
+SPEC_MISMATCH_ADVICE = ("firmware and host were built from different packet specs — reflash the lead "
+                        "(pio run -e lead_mcu -t upload) or update this host")
+
+class MotorMode(str, enum.Enum):
+    COAST = "coast"  # driver asleep: outputs float, the joint is free
+    BRAKE = "brake"  # outputs shorted: the joint resists motion
+    PWM_PULSE = "pwm_pulse"  # signed duty for pulse_ms, then brake (teleop rate control)
+    POSITION = "position"  # the local closes the loop on its encoder to target_ticks, duty <= max_duty
+
+
+@dataclass(frozen=True)
+class MotorCommand:
+    node: int  # local unit address, 1..6
+    channel: int  # 0 or 1
+    mode: MotorMode
+    duty: float = 0.0  # pwm_pulse: signed fraction of full scale, [-1, 1]
+    pulse_ms: int = 0  # pwm_pulse: how long the duty is applied
+    target_ticks: int = 0  # position: encoder target
+    max_duty: float = 0.0  # position: cap for the local's loop output
+
 
 _WIRE_MODE = {
     MotorMode.COAST: wire.MotorMode.coast,
@@ -121,6 +143,27 @@ def firmware_text(version: Any) -> str:
     return f"{version.major}.{version.minor}.{version.patch}" if hasattr(version, "major") else ".".join(map(str, version))
 
 
+@dataclass(frozen=True)
+class NodeSpecMismatch:
+    """A local whose PONG carried another packet spec's schema hash: the lead does not poll it."""
+
+    node: int
+    schema_hash: int
+    firmware: str
+
+    def message(self) -> str:
+        return (f"node {self.node} (firmware {self.firmware}) runs packet spec 0x{self.schema_hash:08X}, this host "
+                f"0x{wire.SCHEMA_HASH:08X}: the lead does not poll it; reflash it "
+                f"(pio run -e teensy_local -t upload; it keeps its stored address)")
+
+
+def node_spec_mismatches(hello: Any) -> list[NodeSpecMismatch]:
+    """The nodes a HELLO_REPLY lists as answering with another schema hash."""
+    return [NodeSpecMismatch(node, info.schema_hash, firmware_text(info.firmware))
+            for node, info in enumerate(hello.nodes, start=1)
+            if info.present and info.schema_hash != wire.SCHEMA_HASH]
+
+
 def enabled_nodes(config: Any) -> list[int]:
     """The node addresses a BusConfig's enabled_mask polls."""
     return [n for n in range(1, NUM_LOCAL_UNITS + 1) if config.enabled_mask >> (n - 1) & 1]
@@ -148,7 +191,7 @@ def with_changes(record: Any, changes: dict[str, Any]) -> Any:
 def _duty_units(fraction: float, what: str) -> int:
     if not -1.0 <= fraction <= 1.0:
         raise ValueError(f"{what} must be within [-1, 1] of full scale, got {fraction}")
-    return int(round(fraction * DUTY_FULL_SCALE))
+    return int(round(fraction / DUTY_PER_COUNT))
 
 
 def wire_joint_commands(motors: Iterable[MotorCommand], default: MotorMode = MotorMode.BRAKE) -> Any:
@@ -193,7 +236,6 @@ class BusClient:
         self,
         port: str,
         *,
-        config: RobotConfig | None = None,
         baudrate: int = DEFAULT_BAUDRATE,
         handshake_timeout: float = 1.0,
         queue_size: int = 256,
@@ -201,11 +243,8 @@ class BusClient:
         on_raw: RawCallback | None = None,
     ):
         self.port = port
-        self.config = config
         self.handshake_timeout = handshake_timeout
         self.keepalive_period = keepalive_period
-        self.pressure_scale = PressureScale(config.pressure) if config is not None else None
-        self.joints = JointController(config) if config is not None else None
         self.link = SerialLink(port, baudrate=baudrate, on_packet=self._on_packet, on_raw=on_raw, on_state=self._on_state)
         self.hello: Any = None  # the last HELLO_REPLY
         self._cond = threading.Condition()  # guards everything below; notified on every message
@@ -217,6 +256,7 @@ class BusClient:
         self._logs: collections.deque[Timed] = collections.deque(maxlen=100)
         self._acks: collections.deque[Timed] = collections.deque(maxlen=64)
         self._hello_replies: collections.deque[Timed] = collections.deque(maxlen=8)
+        self._foreign_hello_replies = 0  # HELLO_REPLYs with another schema hash or protocol version
         self._lead_clock = _LeadClock()
         self._reconnected = False
         self._fault: BusError | None = None  # set when a re-handshake after reconnect fails
@@ -306,8 +346,7 @@ class BusClient:
         stats = self.link.decoder_stats
         received = self.link.bytes_received
         if received and not stats.frames_ok:
-            bad = stats.crc_errors + stats.framing_errors + stats.overruns + stats.version_mismatches
-            return NotALead(f"{self.port} sends data but no PanoVine frames ({received} bytes, {bad} bad frames): "
+            return NotALead(f"{self.port} sends data but no PanoVine frames ({received} bytes, {stats.rejected} bad frames): "
                             "it is not a PanoVine lead, or it runs at another baud rate")
         if received:
             return HandshakeTimeout(f"the lead at {self.port} sends frames but did not answer HELLO within {timeout:g} s")
@@ -334,6 +373,8 @@ class BusClient:
                 self._logs.append(Timed(received.host_time, message))
             elif isinstance(message, (wire.HelloReply, wire.ForeignHelloReply)):
                 self._hello_replies.append(Timed(received.host_time, message))
+                if isinstance(message, wire.ForeignHelloReply) or message.schema_hash != wire.SCHEMA_HASH:
+                    self._foreign_hello_replies += 1
             self._cond.notify_all()
 
     def _on_state(self, connected: bool) -> None:
@@ -373,6 +414,20 @@ class BusClient:
     @property
     def latest_stats(self) -> Timed | None:
         return self._stats
+
+    @property
+    def foreign_hello_replies(self) -> int:
+        """HELLO_REPLYs received from firmware of another packet spec (each handshake that met one)."""
+        return self._foreign_hello_replies
+
+    @property
+    def fault(self) -> BusError | None:
+        """Why the lead cannot be used since a reconnect (its re-handshake failed, e.g. another packet spec)."""
+        return self._fault
+
+    def node_spec_mismatches(self) -> list[NodeSpecMismatch]:
+        """The locals that answer with another packet spec, as the last handshake saw them."""
+        return node_spec_mismatches(self.hello) if self.hello is not None else []
 
     def logs(self) -> list[Timed]:
         with self._cond:
@@ -417,16 +472,6 @@ class BusClient:
             raise BusTimeout(f"no BUS_STATS from {self.port} within {timeout:g} s of GET_STATS")
         return found
 
-    def joint_angles(self, item: TimedSnapshot) -> np.ndarray:
-        """(6,) joint angles in rad from a snapshot, through the config's calibration tables."""
-        joints = self._require_config("joint angles")
-        return joints.joint_angles(joints.encoder_vector(item.ticks()))
-
-    def pressure_kpa(self, item: TimedSnapshot) -> float:
-        """Regulator feedback of a snapshot in kPa."""
-        self._require_config("pressure")
-        return self.pressure_scale.monitor_kpa(item.snapshot.pressure_feedback_mv / 1000)
-
     # --- commands -----------------------------------------------------------------------------------
 
     def send_motor_commands(self, motors: Iterable[MotorCommand]) -> None:
@@ -436,20 +481,13 @@ class BusClient:
             self._send_command(command)
             self._last_command = (self._last_command_sent, command)
 
-    def send_joint_commands(self, commands: JointCommands) -> None:
-        """Send `JointController` output (both motors of every joint)."""
-        self.send_motor_commands(commands.motors)
-
     def stop_motors(self) -> None:
         """Brake every motor (and keep them braked through the keep-alive)."""
         self.send_motor_commands(())
 
-    def set_pressure(self, kpa: float) -> PressureSetpoint:
-        """Pressure setpoint in kPa, clamped by the config; returns what was commanded."""
-        self._require_config("pressure")
-        setpoint = self.pressure_scale.setpoint(kpa)
-        self._send(wire.PressureSetpoint(setpoint_mv=setpoint.millivolts))
-        return setpoint
+    def send_pressure_setpoint(self, millivolts: int) -> None:
+        """The pressure regulator's command input, mV (`PressureScale.setpoint(kpa).millivolts`)."""
+        self._send(wire.PressureSetpoint(setpoint_mv=millivolts))
 
     def estop(self, timeout: float = 0.5) -> Any:
         """Latch the lead's e-stop. The last command is forgotten, so clearing never resumes it."""
@@ -526,11 +564,6 @@ class BusClient:
         """JOINT_COMMANDS: the message that feeds the lead's host watchdog."""
         self._send(command)
         self._last_command_sent = time.monotonic()
-
-    def _require_config(self, what: str) -> JointController:
-        if self.joints is None:
-            raise BusError(f"{what} needs a robot config (BusClient(config=...))")
-        return self.joints
 
     # --- service thread: re-handshake and keep-alive ------------------------------------------------
 

@@ -8,7 +8,10 @@
 #
 # Field types: u8 i8 u16 i16 u32 i32 f32 bool (u8 0/1) char (text, needs a length), or the name of an enum,
 # flag set or record below. `length` makes a fixed array (a number or a constant's name). `range` is the
-# valid [min, max] of the value (checked when encoding in Python, by `valid()` in C++).
+# valid [min, max] of the value (checked when encoding in Python, by `valid()` in C++); `values` lists the
+# only values allowed (checked the same way), `default` is the value a new record holds (else zero, or the
+# range's minimum), `unit` the physical unit and `scale` what one count of the raw value is in it
+# (physical = raw x scale). None of these change the bytes, so none is in the schema hash.
 
 protocol:
   name: panovine
@@ -95,7 +98,7 @@ flags:
     doc: State of one local unit, set by the local itself.
     bits:
       command_timeout: {bit: 0, doc: "no valid NODE_COMMAND within the command timeout: both motors stopped"}
-      estop: {bit: 1, doc: "the lead's commands say e-stop or host timeout: motors held stopped"}
+      estop: {bit: 1, doc: "NODE_ESTOP latched, or the lead's commands say e-stop or host timeout: motors held stopped"}
       encoder0_fault: {bit: 2, doc: "encoder 0 jumped implausibly or its signal is out of range: its ticks are frozen"}
       encoder1_fault: {bit: 3, doc: "encoder 1 jumped implausibly or its signal is out of range: its ticks are frozen"}
       imu_fault: {bit: 4, doc: "the IMU stopped answering: the quaternion is the last good one"}
@@ -125,10 +128,10 @@ records:
     doc: One motor channel's command.
     fields:
       - {name: mode, type: MotorMode, doc: "what the channel does"}
-      - {name: duty, type: i16, unit: "1/10000 of full scale", range: [-10000, 10000], doc: "signed duty for pwm_pulse (sign = direction)"}
+      - {name: duty, type: i16, unit: "full scale", scale: 0.0001, range: [-10000, 10000], doc: "signed duty for pwm_pulse (sign = direction)"}
       - {name: pulse_ms, type: u16, unit: ms, range: [0, 60000], doc: "pwm_pulse duration; a new command restarts it"}
       - {name: target_ticks, type: i32, unit: ticks, doc: "position target, multi-turn encoder ticks"}
-      - {name: max_duty, type: u16, unit: "1/10000 of full scale", range: [0, 10000], doc: "position-mode duty limit"}
+      - {name: max_duty, type: u16, unit: "full scale", scale: 0.0001, range: [0, 10000], doc: "position-mode duty limit"}
   NodeMotors:
     doc: Both motor channels of one local unit.
     fields:
@@ -138,7 +141,7 @@ records:
     fields:
       - {name: rx_ok, type: u16, doc: "frames received intact"}
       - {name: crc_errors, type: u16, doc: "frames with a bad CRC"}
-      - {name: framing_errors, type: u16, doc: "invalid COBS, bad length or unknown type"}
+      - {name: framing_errors, type: u16, doc: "invalid COBS, bad length, unknown type, a broadcast source, or a field out of range"}
       - {name: overruns, type: u16, doc: "frames longer than the receive buffer, or UART overruns"}
       - {name: seq_gaps, type: u16, doc: "frames missed from the lead, by sequence number"}
       - {name: command_timeouts, type: u16, doc: "times the command timeout stopped the motors"}
@@ -160,8 +163,8 @@ records:
       - {name: status, type: NodeStatus, doc: "the node's status flags"}
       - {name: encoder_ticks, type: i32, length: encoders_per_node, unit: ticks, doc: "multi-turn encoder position"}
       - {name: encoder_raw, type: u16, length: encoders_per_node, unit: "ADC counts", doc: "raw analog reading of each encoder"}
-      - {name: applied_duty, type: i16, length: motors_per_node, unit: "1/10000 of full scale", range: [-10000, 10000], doc: "duty the driver applies now"}
-      - {name: imu_quat, type: i16, length: 4, unit: "1/16384 (Q14)", range: [-16384, 16384], doc: "IMU orientation quaternion w, x, y, z"}
+      - {name: applied_duty, type: i16, length: motors_per_node, unit: "full scale", scale: 0.0001, range: [-10000, 10000], doc: "duty the driver applies now"}
+      - {name: imu_quat, type: i16, length: 4, unit: "1 (unit quaternion, Q14)", scale: 0.00006103515625, range: [-16384, 16384], doc: "IMU orientation quaternion w, x, y, z"}
   NodeInfo:
     doc: What the lead knows about one local from its last PONG.
     fields:
@@ -189,7 +192,7 @@ records:
       - {name: enabled_mask, type: u8, doc: "bit k-1 enables node k"}
       - {name: stats_period_ms, type: u16, unit: ms, doc: "BUS_STATS period; 0 = only on GET_STATS"}
       - {name: reprobe_period_ms, type: u16, unit: ms, range: [10, 60000], doc: "how often a missing node is probed again"}
-      - {name: bus_baud, type: u32, unit: baud, range: [1000000, 6000000], doc: "RS-485 rate: 1, 1.5, 2, 3, 4 or 6 Mbaud (exact on Teensy 4)"}
+      - {name: bus_baud, type: u32, unit: baud, values: [1000000, 1500000, 2000000, 3000000, 4000000, 6000000], default: 2000000, doc: "RS-485 rate: the rates the Teensy 4 UART clock (24 MHz) divides exactly"}
 
 messages:
   # ---- host -> lead -------------------------------------------------------------------------------
@@ -219,11 +222,13 @@ messages:
     direction: host->lead
     doc: Pressure regulator command voltage; the host converts pressure to volts with the robot config.
     fields:
-      - {name: setpoint_mv, type: u16, unit: mV, range: [0, 10000], doc: "regulator command input"}
+      - {name: setpoint_mv, type: u16, unit: V, scale: 0.001, range: [0, 10000], doc: "regulator command input"}
   ESTOP:
     id: 0x06
     direction: host->lead
-    doc: Latch the e-stop (every motor stops) until CLEAR_ESTOP; answered by ACK.
+    doc: >-
+      Latch the e-stop until CLEAR_ESTOP: the lead broadcasts NODE_ESTOP and brakes every motor; answered by ACK.
+      Addressed to the lead or to broadcast.
     fields: []
   CLEAR_ESTOP:
     id: 0x07
@@ -267,8 +272,8 @@ messages:
       - {name: cycle, type: u32, doc: "bus cycle counter"}
       - {name: lead_time_us, type: u32, unit: us, doc: "lead clock when the cycle ended (wraps)"}
       - {name: lead_status, type: LeadStatus, doc: "the lead's flags"}
-      - {name: pressure_setpoint_mv, type: u16, unit: mV, doc: "regulator command being output"}
-      - {name: pressure_feedback_mv, type: u16, unit: mV, doc: "regulator monitor input"}
+      - {name: pressure_setpoint_mv, type: u16, unit: V, scale: 0.001, doc: "regulator command being output"}
+      - {name: pressure_feedback_mv, type: u16, unit: V, scale: 0.001, doc: "regulator monitor input"}
       - {name: nodes, type: NodeSnapshot, length: num_locals, doc: "index k-1 is node k"}
   BUS_STATS:
     id: 0x11
@@ -278,10 +283,15 @@ messages:
       - {name: cycles, type: u32, doc: "bus cycles run"}
       - {name: cycle_overruns, type: u32, doc: "cycles that took longer than the cycle period"}
       - {name: host_crc_errors, type: u32, doc: "host-link frames with a bad CRC"}
-      - {name: host_framing_errors, type: u32, doc: "host-link framing errors"}
+      - {name: host_framing_errors, type: u32, doc: "host-link frames with invalid COBS, a bad length or a payload of the wrong size"}
       - {name: host_overruns, type: u32, doc: "host-link frames too long for the buffer"}
       - {name: host_timeouts, type: u32, doc: "times the host watchdog stopped the motors"}
       - {name: nodes, type: NodeStats, length: num_locals, doc: "index k-1 is node k"}
+      - {name: host_unknown_types, type: u32, doc: "host-link frames with a message id this firmware does not know"}
+      - {name: host_version_mismatches, type: u32, doc: "host-link frames of another protocol version"}
+      - {name: host_invalid_values, type: u32, doc: "well-formed host-link frames with a field out of its range (refused)"}
+      - {name: host_broadcast_sources, type: u32, doc: "host-link frames whose source is the broadcast address (refused)"}
+      - {name: node_schema_mismatches, type: u32, doc: "PONGs carrying another packet spec's schema hash; such a node is not polled, and HELLO_REPLY names it and its hash"}
   LOG:
     id: 0x12
     direction: lead->host
@@ -325,8 +335,8 @@ messages:
       - {name: command_sequence, type: u8, doc: "header sequence of the last NODE_COMMAND applied"}
       - {name: encoder_ticks, type: i32, length: encoders_per_node, unit: ticks, doc: "multi-turn encoder position"}
       - {name: encoder_raw, type: u16, length: encoders_per_node, unit: "ADC counts", doc: "raw analog reading"}
-      - {name: applied_duty, type: i16, length: motors_per_node, unit: "1/10000 of full scale", range: [-10000, 10000], doc: "duty applied now"}
-      - {name: imu_quat, type: i16, length: 4, unit: "1/16384 (Q14)", range: [-16384, 16384], doc: "orientation w, x, y, z"}
+      - {name: applied_duty, type: i16, length: motors_per_node, unit: "full scale", scale: 0.0001, range: [-10000, 10000], doc: "duty applied now"}
+      - {name: imu_quat, type: i16, length: 4, unit: "1 (unit quaternion, Q14)", scale: 0.00006103515625, range: [-16384, 16384], doc: "orientation w, x, y, z"}
       - {name: counters, type: NodeCounters, doc: "the node's receive and safety counters"}
   NODE_CONFIG:
     id: 0x23
@@ -349,3 +359,10 @@ messages:
       - {name: reset_cause, type: ResetCause, doc: "why the node last started"}
       - {name: uptime_ms, type: u32, unit: ms, doc: "time since reset (wraps)"}
       - {name: config, type: NodeConfigData, doc: "the node's current settings"}
+  NODE_ESTOP:
+    id: 0x26
+    direction: lead->locals
+    doc: >-
+      Broadcast by the lead the moment it latches the e-stop, ahead of the next NODE_COMMANDs: every local brakes
+      both motors at once and keeps them braked until a NODE_COMMAND whose lead_status no longer says estop.
+    fields: []

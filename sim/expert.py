@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from panovine.robot import PositionAction
-from panovine.robot_model import ModelConfigError, YamlFields
+from panovine.config_file import ConfigError, Document, Fields
 from panovine.sim.scenes import Placement, Region, SceneInstance
 from panovine.sim.visibility import in_view, object_sample_points
 
@@ -94,21 +94,21 @@ Step = GrowUntil | Aim | Bend | Track
 def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
     """The scene's `expert:` plan as steps in this episode's coordinates; errors name the key."""
     spec = scene.spec
-    top = YamlFields({"expert": spec.expert}, "", f"{spec.name} scene")
+    top = Document({"expert": spec.expert}, f"{spec.name} scene").fields()
     plan = top.sub("expert")
     steps: list[Step] = []
 
-    def placed(fields: YamlFields, key: str) -> np.ndarray:
+    def placed(fields: Fields, key: str) -> np.ndarray:
         point = fields.vector(key, 3)
         return scene.transform.point(point, Placement.read(fields, spec.choices, spec.offsets))
 
-    def joint(fields: YamlFields, axis: str | None) -> int:
+    def joint(fields: Fields, axis: str | None) -> int:
         j = int(fields.number("joint", minimum=0, maximum=len(joint_axes) - 1))
         if axis is not None and joint_axes[j] != axis:
             raise fields.error("joint", f"joint {j} is a {joint_axes[j]} joint; aim needs a {axis} joint")
         return j
 
-    def rate(fields: YamlFields, default: float) -> float:
+    def rate(fields: Fields, default: float) -> float:
         return float(np.deg2rad(fields.number("rate_deg", default, minimum=0.1)))
 
     roles = {o.role for o in spec.objects}
@@ -154,7 +154,7 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
         fields.finish()
     plan.finish()
     if not steps:
-        raise ModelConfigError(f"{spec.name} scene: expert.steps is empty")
+        raise ConfigError(f"{spec.name} scene: expert.steps is empty")
     return steps
 
 

@@ -8,9 +8,9 @@ import shutil
 
 import pytest
 
-from panovine.cli import main
+from panovine.app.cli import main
 from panovine.policy.config import load_config
-from panovine.policy.deploy_cli import DeployReport, deploy
+from panovine.app.deploy_cli import DeployReport, deploy
 from panovine.policy.evaluation import PolicyController
 from panovine.policy.runner import PolicyRunner
 from panovine.policy.synthetic import write_synthetic_store
@@ -50,6 +50,8 @@ def test_deploy_on_the_simulated_robot_until_the_task_ends(capsys, checkpoint, s
     assert report["predictions"] == pytest.approx(report["policy_ticks"] / 4, abs=1)  # every 4 ticks
     assert report["overruns"] == 0  # virtual time waits for the policy
     assert 0 < report["latency_ms_mean"] <= report["latency_ms_p95"] <= report["latency_ms_max"]
+    # a step's work includes the inference that happened in it
+    assert report["latency_ms_max"] <= report["step_ms_max"] and 0 < report["step_ms_p95"] <= report["step_ms_max"]
 
 
 @needs_cmake
@@ -71,7 +73,7 @@ def test_the_report_reads_as_one_line():
 
 @needs_cmake
 def test_ctrl_c_estops_the_full_stack_robot(checkpoint, short_course):
-    from panovine.sim.fullstack import FullStackRobot
+    from panovine.app.fullstack import FullStackRobot
 
     class InterruptedRobot(FullStackRobot):
         """Ctrl-C arrives while the loop waits for its 6th control step."""

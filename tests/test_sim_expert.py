@@ -10,7 +10,8 @@ import yaml
 
 from panovine.sim.expert import TURN_RATE_DEG
 from panovine.sim.robot import SimRobot
-from panovine.sim.rollout import CONTROL_HZ, replay, run_expert
+from panovine.app.rollouts import replay, run_expert
+from panovine.robot import CONTROL_HZ
 from panovine.sim.visibility import in_view, object_sample_points
 
 
@@ -29,7 +30,7 @@ def test_expert_knocks_over_the_reach_target_at_every_placement(placement):
 
 @pytest.mark.parametrize("placement", ["right_far", "left_near", "ahead"])
 def test_reach_expert_steers_only_while_a_camera_sees_the_target(placement):
-    robot = SimRobot("reach", seed=5, render=False, picks={"placement": placement})
+    robot = SimRobot("reach", seed=2, render=False, picks={"placement": placement})
     (target,) = [o for o in robot.physics.objects if o.role == "target"]
     seen = []
     result = run_expert(robot, on_step=lambda obs, action: seen.append(

@@ -28,11 +28,14 @@ from typing import Any, Iterator
 import numpy as np
 
 from panovine import protocol as wire
-from panovine.cli import CommandError
-from panovine.host.bus_client import BusClient, BusError, TimedSnapshot, bus_config_text, enabled_nodes, firmware_text
+from panovine.app.arguments import CommandError, number, number_arg, positive_number, whole_number
+from panovine.config_file import ConfigError
+from panovine.host.bus_client import BusClient, BusError, MotorCommand, MotorMode, TimedSnapshot, bus_config_text, \
+    enabled_nodes, firmware_text, node_spec_mismatches
 from panovine.host.capture import FRAME_TABLE_HEADER, CaptureError, CaptureWriter, decode_capture, frame_line, frame_record
-from panovine.host.config import EXAMPLE_CONFIG, ConfigError, JointConfig, RobotConfig
-from panovine.host.joint_control import MotorCommand, MotorMode
+from panovine.host.config import EXAMPLE_CONFIG, RobotConfig
+from panovine.host.joint_control import JointController
+from panovine.host.pressure import PressureScale
 from panovine.host.serial_link import LinkError, SerialLink
 
 PORT_ENV = "PANOVINE_PORT"
@@ -40,6 +43,8 @@ NODES = range(1, wire.SPEC.constants["num_locals"] + 1)
 MOTORS = range(wire.SPEC.constants["motors_per_node"])
 # The node settings set-address may change besides the address (the rest of NodeConfigData, from the spec).
 NODE_SETTINGS = [f for f in wire.SPEC.records["NodeConfigData"].fields if f.name != "address"]
+# Every lead-level counter of BUS_STATS (the per-node ones are its "nodes").
+LEAD_COUNTERS = [f.name for f in wire.SPEC.messages["BUS_STATS"].fields if f.name not in ("nodes", "cycles", "cycle_overruns")]
 # Latency histogram bin edges, ms over the fastest snapshot of the window.
 LATENCY_EDGES_MS = (0.0, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, math.inf)
 
@@ -57,7 +62,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         if port:
             p.add_argument("--port", default=os.environ.get(PORT_ENV),
                            help=f"the lead's serial port, e.g. /dev/ttyACM0 or firmware-sim's --link path (default: ${PORT_ENV})")
-            p.add_argument("--timeout", type=_positive, default=1.0, help="seconds to wait for the lead to answer HELLO (default 1)")
+            p.add_argument("--timeout", type=positive_number, default=1.0, help="seconds to wait for the lead to answer HELLO (default 1)")
         p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
         return p
 
@@ -70,8 +75,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                "Live table of every node (encoder ticks and calibrated angle, IMU quaternion, applied duty, "
                "status flags, data age) and the bus cycle rate, updated in place. Ctrl-C ends it.")
     _config_argument(p)
-    p.add_argument("--duration", type=_positive, help="stop after this many seconds (default: until Ctrl-C)")
-    p.add_argument("--refresh", type=_positive, default=10.0, help="table updates per second (default 10)")
+    _until_argument(p)
+    p.add_argument("--refresh", type=positive_number, default=10.0, help="table updates per second (default 10)")
     p.set_defaults(func=run_monitor)
 
     p = action("jog", "drive one motor for one PWM pulse, then print its encoder change",
@@ -79,9 +84,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                "how far that motor's encoder moved.")
     p.add_argument("--node", type=int, required=True, choices=NODES, metavar="N", help="node address, 1-6")
     p.add_argument("--motor", type=int, required=True, choices=MOTORS, metavar="M", help="motor channel, 0 or 1")
-    p.add_argument("--duty", type=_duty, required=True, help="signed duty, a fraction of full scale in [-1, 1]")
-    p.add_argument("--ms", type=_pulse_ms, required=True, help="pulse length in ms (1-60000)")
-    p.add_argument("--settle", type=_positive, default=0.1, help="seconds to wait after the pulse before reading (default 0.1)")
+    p.add_argument("--duty", type=duty_arg, required=True, help="signed duty, a fraction of full scale in [-1, 1]")
+    p.add_argument("--ms", type=pulse_ms_arg, required=True, help="pulse length in ms (1-60000)")
+    p.add_argument("--settle", type=positive_number, default=0.1, help="seconds to wait after the pulse before reading (default 0.1)")
     p.set_defaults(func=run_jog)
 
     p = action("stats", "per-node counters, cycle rate and snapshot latency over a time window",
@@ -89,14 +94,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
                "(lead's view and the node's own) over the window, and a histogram of snapshot latency. "
                "Lead and host clocks are not synchronised, so latency is measured over the fastest snapshot "
                "of the window (its jitter and queueing, not the fixed transport delay).")
-    p.add_argument("--duration", type=_positive, default=2.0, help="seconds to watch (default 2)")
+    p.add_argument("--duration", type=positive_number, default=2.0, help="seconds to watch (default 2)")
     p.set_defaults(func=run_stats)
 
     p = action("capture", "record the raw bytes of the link, both directions, with timestamps",
                "Record every byte the lead sends (and the one HELLO this command sends) with host timestamps, "
                "for `panovine bus decode`. Ctrl-C ends it.")
     p.add_argument("file", type=Path, help="capture file to write")
-    p.add_argument("--duration", type=_positive, help="stop after this many seconds (default: until Ctrl-C)")
+    _until_argument(p)
     p.set_defaults(func=run_capture)
 
     p = action("decode", "decode a capture offline into a table of frames (corrupt frames shown as such)",
@@ -112,53 +117,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--to", type=int, required=True, choices=NODES, metavar="NEW", help="the address to store")
     for f in NODE_SETTINGS:
         unit = f" [{f.unit}]" if f.unit else ""
-        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_number if f.type_name == "f32" else _whole,
+        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=number if f.type_name == "f32" else whole_number,
                        help=f"{f.doc}{unit} (default: keep the node's current value)")
     p.set_defaults(func=run_set_address)
 
 
 # --- argument types --------------------------------------------------------------------------------
 
-
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
+duty_arg = number_arg(minimum=-1, maximum=1)  # a signed fraction of full scale
+pulse_ms_arg = number_arg(whole=True, minimum=1, maximum=60000)
 
 
-def _whole(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-
-
-def _positive(text: str) -> float:
-    value = _number(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
-
-
-def _duty(text: str) -> float:
-    value = _number(text)
-    if not -1 <= value <= 1:
-        raise argparse.ArgumentTypeError(f"duty is a fraction of full scale in [-1, 1], got {text}")
-    return value
-
-
-def _pulse_ms(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number of ms: {text!r}") from None
-    if not 1 <= value <= 60000:
-        raise argparse.ArgumentTypeError(f"pulse length must be 1-60000 ms, got {value}")
-    return value
+def _until_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=positive_number, help="stop after this many seconds (default: until Ctrl-C)")
 
 
 def _config_argument(p: argparse.ArgumentParser) -> None:
@@ -202,6 +173,10 @@ def _enum_name(value: Any) -> str:
     return value.name if hasattr(value, "name") and value.name else str(int(value))
 
 
+def _counters_text(counters: dict[str, int]) -> str:
+    return ", ".join(f"{name.replace('_', ' ')} {value}" for name, value in counters.items())
+
+
 def _flag_names(value: Any, cls: type) -> list[str]:
     return [member.name for member in cls if member & value]
 
@@ -224,12 +199,16 @@ def run_scan(args: argparse.Namespace) -> int:
         while sum(info.present for info in hello.nodes) < len(enabled) and time.monotonic() < deadline:
             time.sleep(0.1)
             hello = bus.handshake()
+    mismatches = node_spec_mismatches(hello)
+    foreign = {m.node for m in mismatches}
     nodes = [{
         "address": address,
         "present": bool(info.present),
         "enabled": address in enabled,
         "firmware": firmware_text(info.firmware) if info.present else None,
         "reset_cause": _enum_name(info.reset_cause) if info.present else None,
+        "schema_hash": info.schema_hash if info.present else None,
+        "spec_mismatch": address in foreign,
         "config": dataclasses.asdict(info.config) if info.present else None,
     } for address, info in zip(NODES, hello.nodes)]
     lead = {
@@ -247,35 +226,39 @@ def run_scan(args: argparse.Namespace) -> int:
         f"{'gain':>9} {'stall ms':>8} {'jump lim':>8}",
     ]
     for n in nodes:
-        answers = "yes" if n["present"] else ("no" if n["enabled"] else "disabled")
+        answers = "SPEC" if n["spec_mismatch"] else "yes" if n["present"] else ("no" if n["enabled"] else "disabled")
         line = f"{n['address']:>4}  {answers:<8} {n['firmware'] or '-':<9} {n['reset_cause'] or '-':<12}"
         if (c := n["config"]) is not None:
             line += (f" {c['command_timeout_ms']:>10} {c['position_deadband_ticks']:>8} {c['position_gain']:>9.3g} "
                      f"{c['stall_timeout_ms']:>8} {c['encoder_jump_limit']:>8}")
         lines.append(line)
     present = sum(n["present"] for n in nodes)
-    lines.append(f"{present} of {len(nodes)} nodes answer")
-    _emit(args, {"port": args.port, "lead": lead, "nodes": nodes}, "\n".join(lines))
+    lines.append(f"{present} of {len(nodes)} nodes answer" + (f", {len(mismatches)} with another packet spec" if mismatches else ""))
+    lines += [m.message() for m in mismatches]
+    _emit(args, {"port": args.port, "lead": lead, "nodes": nodes, "spec_mismatches": [m.message() for m in mismatches]},
+          "\n".join(lines))
     return 0
 
 
 # --- monitor ------------------------------------------------------------------------------------------
 
 
-class _Calibration:
-    """Per-encoder angle through the robot config: the joint whose motor (node, channel) carries it."""
+class _Readings:
+    """What the robot config makes of a snapshot: each encoder's angle (through the config's calibration,
+    for the joint whose motor (node, channel) carries it) and the regulator's pressure."""
 
     def __init__(self, config: RobotConfig):
-        self._by_motor: dict[tuple[int, int], tuple[JointConfig, int]] = {
-            (m.node, m.channel): (joint, m.sign) for joint in config.joints for m in joint.motors
-        }
+        self.joints = JointController(config)
+        self.pressure = PressureScale(config.pressure)
+        self._encoder_of = {(m.node, m.channel): (j, k) for j, joint in enumerate(config.joints)
+                            for k, m in enumerate(joint.motors)}
 
-    def degrees(self, node: int, channel: int, ticks: int) -> float | None:
-        found = self._by_motor.get((node, channel))
-        if found is None:
-            return None
-        joint, sign = found
-        return math.degrees(joint.encoder_to_angle(sign * ticks))
+    def encoder_degrees(self, item: TimedSnapshot) -> dict[tuple[int, int], float]:
+        angles = self.joints.calibration.encoder_angles(self.joints.encoder_vector(item.ticks()))
+        return {motor: math.degrees(angles[j, k]) for motor, (j, k) in self._encoder_of.items()}
+
+    def pressure_kpa(self, item: TimedSnapshot) -> float:
+        return self.pressure.monitor_kpa(item.snapshot.pressure_feedback_mv / 1000)
 
 
 def cycle_rate(first: TimedSnapshot, last: TimedSnapshot) -> float:
@@ -301,17 +284,18 @@ class _RateMeter:
         return cycle_rate(self._items[0], self._items[-1])
 
 
-def _monitor_state(bus: BusClient, item: TimedSnapshot, calibration: _Calibration, rate: float) -> dict:
+def _monitor_state(bus: BusClient, item: TimedSnapshot, readings: _Readings, rate: float) -> dict:
     snap = item.snapshot
+    degrees = readings.encoder_degrees(item)
     nodes = []
     for address, node in zip(NODES, snap.nodes):
-        q = [v / 16384 for v in node.imu_quat]
+        q = [v * wire.NodeSnapshot.SCALES["imu_quat"] for v in node.imu_quat]
         nodes.append({
             "address": address,
             "present": bool(node.present),
             "encoder_ticks": list(node.encoder_ticks),
-            "encoder_deg": [calibration.degrees(address, ch, t) for ch, t in zip(MOTORS, node.encoder_ticks)],
-            "applied_duty": [d / 10_000 for d in node.applied_duty],
+            "encoder_deg": [degrees.get((address, ch)) for ch in MOTORS],
+            "applied_duty": [d * wire.NodeSnapshot.SCALES["applied_duty"] for d in node.applied_duty],
             "imu_quat": q,
             "status": _flag_names(node.status, wire.NodeStatus),
             "age_ms": node.age_us / 1000,
@@ -320,9 +304,14 @@ def _monitor_state(bus: BusClient, item: TimedSnapshot, calibration: _Calibratio
         "cycle": snap.cycle,
         "cycle_rate_hz": rate,
         "lead_status": _flag_names(snap.lead_status, wire.LeadStatus),
-        "pressure_kpa": bus.pressure_kpa(item),
+        "pressure_kpa": readings.pressure_kpa(item),
         "dropped_snapshots": bus.dropped_snapshots,
         "nodes": nodes,
+        "spec_mismatches": [{"node": m.node, "schema_hash": m.schema_hash, "message": m.message()}
+                            for m in bus.node_spec_mismatches()],
+        # Since the lead started (None until a BUS_STATS came): every lead-level counter.
+        "lead_counters": None if (stats := bus.latest_stats) is None else
+        {name: getattr(stats.message, name) for name in LEAD_COUNTERS},
     }
 
 
@@ -330,13 +319,18 @@ def _monitor_table(port: str, state: dict) -> Any:
     from rich.table import Table
 
     lead = ", ".join(state["lead_status"]) or "ok"
+    caption = [f"lead since start: {_counters_text(state['lead_counters'])}"] if state["lead_counters"] else []
+    caption += [f"[red]{m['message']}[/red]" for m in state["spec_mismatches"]]
     table = Table(title=f"{port}: cycle {state['cycle']}, {state['cycle_rate_hz']:.0f} cycles/s, "
-                        f"pressure {state['pressure_kpa']:.1f} kPa, lead {lead}", title_justify="left")
+                        f"pressure {state['pressure_kpa']:.1f} kPa, lead {lead}", title_justify="left",
+                  caption="\n".join(caption) or None, caption_justify="left")
     for name in ("node", "enc0 ticks", "enc0 deg", "enc1 ticks", "enc1 deg", "duty0", "duty1", "IMU w x y z", "age ms", "status"):
         table.add_column(name, justify="left" if name in ("status", "IMU w x y z") else "right")
+    foreign = {m["node"] for m in state["spec_mismatches"]}
     for n in state["nodes"]:
         if not n["present"]:
-            table.add_row(str(n["address"]), "-", "-", "-", "-", "-", "-", "-", f"{n['age_ms']:.0f}", "[red]missing[/red]")
+            why = "[red]other packet spec: reflash[/red]" if n["address"] in foreign else "[red]missing[/red]"
+            table.add_row(str(n["address"]), "-", "-", "-", "-", "-", "-", "-", f"{n['age_ms']:.0f}", why)
             continue
         deg = [f"{d:+.1f}" if d is not None else "-" for d in n["encoder_deg"]]
         table.add_row(
@@ -348,18 +342,37 @@ def _monitor_table(port: str, state: dict) -> Any:
 
 
 def run_monitor(args: argparse.Namespace) -> int:
-    calibration = _Calibration(config := _load_config(args.config))
-    with _bus(args, config=config) as bus:
+    readings = _Readings(_load_config(args.config))
+    with _bus(args) as bus:
         item = _first_snapshot(bus, 1.0)
         meter = _RateMeter()
         meter.add(item)
         end = math.inf if args.duration is None else time.monotonic() + args.duration
 
+        handshaken = time.monotonic()
+        stats_asked = -math.inf
+
         def update() -> dict:
-            nonlocal item
+            nonlocal item, handshaken, stats_asked
+            if bus.fault is not None:  # reconnected to a lead that no longer fits this host
+                raise CommandError(str(bus.fault))
             for item in bus.drain_snapshots():
                 meter.add(item)
-            return _monitor_state(bus, item, calibration, meter.rate)
+            # The lead's counters: its periodic BUS_STATS, or asked for once a second when it sends none.
+            stats = bus.latest_stats
+            if (stats is None or time.monotonic() - stats.host_time > 1.0) and time.monotonic() - stats_asked > 1.0:
+                stats_asked = time.monotonic()
+                with contextlib.suppress(BusError):
+                    bus.request_stats(timeout=0.2)
+            # A node of another packet spec appeared (or went): ask the lead which, at most once a second.
+            flagged = wire.LeadStatus.node_schema_mismatch in wire.LeadStatus(item.snapshot.lead_status)
+            if flagged != bool(bus.node_spec_mismatches()) and time.monotonic() - handshaken > 1.0:
+                handshaken = time.monotonic()
+                try:
+                    bus.handshake()
+                except BusError as err:
+                    raise CommandError(str(err)) from None
+            return _monitor_state(bus, item, readings, meter.rate)
 
         try:
             if args.json:
@@ -461,6 +474,7 @@ def run_stats(args: argparse.Namespace) -> int:
         items = _watch(bus, args.duration, "watching the bus")
         last = bus.request_stats(timeout=1.0).message
         dropped = bus.dropped_snapshots
+        mismatches = node_spec_mismatches(bus.handshake())  # as the lead sees the nodes now
     if not items:
         raise CommandError(f"no BUS_SNAPSHOT from {args.port} during {args.duration:g} s")
     cycles = [i.snapshot.cycle for i in items]
@@ -479,8 +493,7 @@ def run_stats(args: argparse.Namespace) -> int:
             "lead": lead_view,
             "node": own,
         })
-    lead = {name: delta[name] for name in ("cycles", "cycle_overruns", "host_crc_errors", "host_framing_errors",
-                                           "host_overruns", "host_timeouts")}
+    lead = {name: delta[name] for name in ("cycles", "cycle_overruns", *LEAD_COUNTERS)}
     data = {
         "port": args.port,
         "duration_s": span,
@@ -492,6 +505,7 @@ def run_stats(args: argparse.Namespace) -> int:
         "lead": lead,
         "nodes": nodes,
         "latency": _latency_histogram(items),
+        "spec_mismatches": [m.message() for m in mismatches],
     }
     _emit(args, data, _stats_text(data))
     return 0
@@ -503,7 +517,7 @@ def _stats_text(data: dict) -> str:
         f"{data['port']}: {data['cycle_rate_hz']:.1f} bus cycles/s (lead clock); {data['snapshots']} snapshots in "
         f"{data['duration_s']:.2f} s ({data['snapshots_per_s_received']:.1f}/s), {data['snapshots_lost']} lost on the "
         f"link, {data['snapshots_dropped_by_host']} dropped by this host",
-        "lead over the window: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in lead.items()),
+        "lead over the window: " + _counters_text(lead),
         "",
         f"{'node':>4} {'present':>8} {'seen':>5} | {'reports':>7} {'timeouts':>8} {'crc':>4} {'framing':>7} {'gaps':>5} "
         f"| node: {'rx ok':>6} {'crc':>4} {'framing':>7} {'overrun':>7} {'gaps':>5} {'cmd t/o':>7} {'schema':>6}",
@@ -516,6 +530,8 @@ def _stats_text(data: dict) -> str:
             f"|       {no['rx_ok']:>6} {no['crc_errors']:>4} {no['framing_errors']:>7} {no['overruns']:>7} "
             f"{no['seq_gaps']:>5} {no['command_timeouts']:>7} {no['schema_mismatches']:>6}"
         )
+    if data["spec_mismatches"]:
+        lines += ["", *data["spec_mismatches"]]
     lat = data["latency"]
     lines += ["", f"snapshot latency over the fastest (p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, "
                   f"max {lat['max_ms']:.2f} ms):"]
@@ -554,7 +570,7 @@ def run_capture(args: argparse.Namespace) -> int:
     # Counted once the link is closed: its reader may still have been handing bytes to the file till then.
     stats = link.decoder_stats
     received = link.bytes_received
-    bad = stats.crc_errors + stats.framing_errors + stats.overruns + stats.unknown_types + stats.version_mismatches
+    bad = stats.rejected
     data = {"file": str(args.file), "duration_s": time.monotonic() - start, "bytes_received": received,
             "frames_ok": stats.frames_ok, "frames_bad": bad, "frames_by_type": dict(frames_by_type), "device_lost": lost}
     text = (f"captured {received} bytes from {port} in {data['duration_s']:.1f} s into {args.file}: "
