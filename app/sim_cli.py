@@ -62,10 +62,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     _episode_arguments(collect, 40)
     collect.add_argument("--out", type=Path, required=True, help="the store (.zarr directory)")
     collect.add_argument("--workers", type=positive_int_arg, default=1, help="parallel processes (default 1)")
-    collect.add_argument("--layouts", choices=("cycle", "draw"), default="cycle",
-                         help="cycle: episode SEED takes layout number SEED of a cycle through every combination of "
-                              "the scene's options (balanced demonstrations; --pick still forces a choice); "
-                              "draw: each seed draws its own (default cycle)")
+    _layout_argument(collect)
     _size_argument(collect, LEARNING_IMAGE_SIZE)
     collect.set_defaults(func=run_collect)
 
@@ -76,7 +73,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     _episode_arguments(expert, 20)
     expert.add_argument("--replay-from", type=int, default=None, metavar="SEED",
                         help="replay this seed's expert actions open loop instead (that seed itself is skipped)")
+    _layout_argument(expert)
     expert.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    expert.add_argument("--out", type=Path, default=None, help="also write the JSON report to this file")
     expert.set_defaults(func=run_expert_command)
 
     render_test = actions.add_parser("render-test", help="render the renderer's fixed test scene with both backends to PNG",
@@ -97,6 +96,13 @@ def _episode_arguments(parser: argparse.ArgumentParser, episodes: int) -> None:
     parser.add_argument("--episodes", type=positive_int_arg, default=episodes, help=f"episodes (default {episodes})")
     parser.add_argument("--seed-start", type=int, default=0,
                         help="seed of the first episode; the others follow it (default 0)")
+
+
+def _layout_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--layouts", choices=("cycle", "draw"), default="cycle",
+                        help="cycle: episode SEED takes layout number SEED of a cycle through every combination of "
+                             "the scene's options (balanced episodes; --pick still forces a choice); "
+                             "draw: each seed draws its own (default cycle)")
 
 
 def _scene_arguments(parser: argparse.ArgumentParser) -> None:
@@ -240,6 +246,10 @@ def run_collect(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------- expert
 def run_expert_command(args: argparse.Namespace) -> int:
     from panovine.app.rollouts import replay, run_expert
+    from panovine.outputs import check_output
+
+    if args.out is not None:
+        check_output(args.out, suffixes=(".json",))
 
     seeds = [s for s in range(args.seed_start, args.seed_start + args.episodes) if s != args.replay_from]
     actions = None
@@ -265,6 +275,11 @@ def run_expert_command(args: argparse.Namespace) -> int:
         "mean_episode_s": float(np.mean([r.status.t for r in results])) if results else 0.0,
         "per_seed": {r.seed: ("success" if r.status.success else r.status.failure) for r in results},
     }
+    if args.out is not None:
+        from panovine.outputs import staged
+
+        with staged(args.out) as partial:
+            partial.write_text(json.dumps(report, indent=2) + "\n")
     if args.json:
         print(json.dumps(report))
     else:

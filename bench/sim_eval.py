@@ -1,19 +1,34 @@
-"""The paper's comparison, reproduced in the simulator on 2 CPU cores (the full run fits in 90 minutes).
+"""The paper's comparison in the simulator, with the rows that show whether a policy sees, from scratch on
+2 CPU cores (the full run fits in 90 minutes).
 
-1. collect expert demonstrations of `course` and `reach` (`panovine sim collect`);
-2. train the sim-small policy once per method (`panovine train`): ours (rebalanced, 19 cameras) on both
-   tasks, no rebalancing on course, single (first) camera on reach, as in the paper;
-3. evaluate every method on the same held-out seeds (`panovine eval`) as soon as it is trained, plus
-   open-loop replay of the first demonstration on both tasks;
-4. print the table (method x task -> successes / rollouts) as markdown, then one JSON line.
+1. collect scripted-expert demonstrations of `course` and `reach` (`panovine sim collect`, layouts cycled
+   through every scene option, so the demonstrations are balanced over the scene);
+2. train one policy per method and task (`panovine train --preset sim-cnn`);
+3. evaluate every method on the same held-out seeds (`panovine eval`, seeds never used for
+   demonstrations, layouts cycled, only the options demonstrations saw) as soon as it is trained; the
+   reach task's held-out object is a row of its own;
+4. write the table (method x task -> successes / rollouts, the 95% Wilson interval, failures by kind) as
+   markdown, as `bench/results/sim_eval.json` (with the command, the git commit and the wall time) and
+   as a bar chart, then print one JSON line.
 
-    .venv/bin/python bench/sim_eval.py                 # full run, outputs in out/sim_eval/
-    .venv/bin/python bench/sim_eval.py --quick         # smoke run: tiny model, 2-s scenes, < 1 min
+Methods:
+- expert: the scripted expert itself on the evaluation seeds (what the demonstrations show);
+- ours: the vision policy (19 cameras, steering/growth rebalancing, decision oversampling, the auxiliary
+  placement/side loss, the latest proprioception only);
+- ours, every frame black: the same checkpoint, blind. A policy that sees must fall well below ours;
+- ours, held-out object (reach): the object no demonstration showed;
+- no rebalancing (course) and single camera (reach): the paper's ablations of ours;
+- replay: the first demonstration's actions, open loop (the paper's trajectory-replay baseline);
+- privileged: the same model and training, given the scene vector (choices, offsets, object positions)
+  instead of any camera: what a policy that knew the layout reaches (an upper bound);
+- proprio only: the same without any camera: what the body state alone allows (a lower bound).
 
-Jobs run as subprocesses, `--jobs` at a time, one torch thread each (two single-threaded processes use
-2 cores far better than one two-threaded process on a shared machine); with --jobs 1 they run one after
-the other in this process, through the same CLI entry point. Finished stores, trainings and
-evaluations are reused when the output directory already holds them (`--fresh` starts over).
+    .venv/bin/python bench/sim_eval.py              # full run, outputs in out/sim_eval/ and bench/results/
+    .venv/bin/python bench/sim_eval.py --quick      # smoke run: tiny model, 2-s scenes, a minute
+
+Jobs run as subprocesses, `--jobs` at a time, one torch thread each; with --jobs 1 they run one after
+the other in this process. Finished stores, trainings and evaluations are reused when the output
+directory already holds them (`--fresh` starts over).
 """
 
 from __future__ import annotations
@@ -27,205 +42,270 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
-
 TASKS = ("course", "reach")
-# (method, task) pairs of the paper's tables; replay needs no training.
-PAIRS = (
-    ("ours", "course"),
-    ("no_rebalancing", "course"),
-    ("replay", "course"),
-    ("ours", "reach"),
-    ("single_camera", "reach"),
-    ("replay", "reach"),
+SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
+AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
+RESULTS = Path(__file__).parent / "results"
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    label: str
+    tasks: tuple[str, ...] = TASKS
+    train: tuple[str, ...] | None = None  # overrides on top of OURS; None: nothing to train
+    uses: str | None = None  # the method whose checkpoint this one evaluates
+    eval_flags: tuple[str, ...] = ()
+    cost: int = 0  # relative training time, to start the longest chains first
+
+
+# Ours: what the levers measured in policy/README give together.
+OURS = ("model.proprio_history=1", "model.aux_loss_weight=1.0", "data.decisive_weight=10")
+BLIND = ("data.cameras=[]", "model.aux_loss_weight=0", "data.decisive_weight=1")
+METHODS = (
+    Method("expert", "expert (scripted)"),
+    Method("ours", "ours", train=(), cost=5),
+    Method("ours_black_frames", "ours, every frame black", uses="ours", eval_flags=("--black-frames",)),
+    Method("ours_held_out_object", "ours, held-out object", tasks=("reach",), uses="ours", eval_flags=("--pick", "target_kind=panel")),
+    Method("no_rebalancing", "no rebalancing", tasks=("course",), train=("data.rebalance_ratio=null", "data.decisive_weight=1"), cost=5),
+    Method("single_camera", "single camera", tasks=("reach",), train=("data.cameras=[0]",), cost=2),
+    Method("replay", "trajectory replay"),
+    Method("privileged", "privileged (scene vector, no camera)", train=(*BLIND, "data.privileged=true"), cost=1),
+    Method("proprio_only", "proprioception only", train=BLIND, cost=1),
 )
-METHOD_OVERRIDES = {
-    "ours": [],
-    "no_rebalancing": ["data.rebalance_ratio=null"],
-    "single_camera": ["data.cameras=[0]"],
-}
-QUICK_MODEL = [  # a model that trains in a second
+QUICK_MODEL = (  # a model that trains in a second
     "model.emb_dim=32",
     "model.depth=1",
     "model.heads=2",
     "model.encoder.image_size=16",
-    "model.encoder.model_kwargs={patch_size: 8, embed_dim: 32, depth: 1, num_heads: 2}",
+    "model.encoder.model_kwargs={channels: [8, 8], strides: [2, 2], keypoints: 4}",
     "train.batch_size=8",
     "train.max_steps=2",
     "data.num_workers=0",
     "data.val_fraction=0",
     "data.only_successful=false",  # 2-s demonstrations never reach the goal
-]
-# Relative training time: the encoder runs on every camera of a window (measured: one camera trains
-# ~5x faster than 19, the rest being the denoiser); replay trains nothing.
-TRAINING_COST = {"ours": 5, "no_rebalancing": 5, "single_camera": 1, "replay": 0}
-SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
+)
 
 
-def run_logged(args: list[str], log: Path, in_process: bool) -> None:
-    """Run `panovine ARGS`, its output into `log`: in this process (no interpreter start-up, one job
-    at a time) or as a subprocess; a failure stops the bench with the log's tail."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    with log.open("w") as f:
+@dataclass
+class Job:
+    args: list[str]
+    log: Path
+    output: Path  # exists once the job has finished
+    seconds: float = field(default=0.0)
+
+
+def run_logged(job: Job, in_process: bool) -> None:
+    """Run `panovine ARGS` with its output in the job's log: in this process or as a subprocess (one
+    torch thread); a failure stops the bench with the log's tail."""
+    job.log.parent.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    with job.log.open("w") as f:
         if in_process:
             from panovine.app.cli import main as panovine_main
 
             with contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-                code = panovine_main(args)
+                code = panovine_main(job.args)
         else:
             env = {**os.environ, "OMP_NUM_THREADS": "1"}
-            code = subprocess.run([sys.executable, "-m", "panovine", *args], stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+            code = subprocess.run([sys.executable, "-m", "panovine", *job.args], stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+    job.seconds = round(time.perf_counter() - started, 1)
     if code != 0:
-        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
-        raise SystemExit(f"failed ({code}): panovine {' '.join(args)}\n{tail}")
+        tail = "".join(job.log.read_text().splitlines(keepends=True)[-15:])
+        raise SystemExit(f"failed ({code}): panovine {' '.join(job.args)}\n{tail}")
 
 
-def run_chains(chains: list[list[tuple[list[str], Path]]], parallel: int, label: str) -> dict[str, float]:
-    """Run each chain's jobs in order, `parallel` chains at a time, longest expected first (the caller's
-    order); returns seconds per job, by log name. A method's evaluation follows its own training, so a
-    core that finishes early moves on instead of waiting for the slowest training of the phase."""
-    print(f"{label}: {sum(map(len, chains))} job(s) in {len(chains)} chain(s), {parallel} at a time", flush=True)
-    seconds: dict[str, float] = {}
+def run_chains(chains: list[list[Job]], parallel: int, label: str) -> None:
+    """Each chain's jobs in order, `parallel` chains at a time (the caller orders them longest first);
+    jobs whose output exists are skipped (a rerun continues an interrupted bench)."""
+    todo = [[job for job in chain if not job.output.exists()] for chain in chains]
+    todo = [chain for chain in todo if chain]
+    print(f"{label}: {sum(map(len, todo))} job(s) in {len(todo)} chain(s), {parallel} at a time", flush=True)
 
-    def run_chain(chain: list[tuple[list[str], Path]]) -> None:
-        for args, log in chain:
-            started = time.perf_counter()
-            run_logged(args, log, in_process=parallel == 1)
-            seconds[log.stem] = round(time.perf_counter() - started, 1)
+    def run_chain(chain: list[Job]) -> None:
+        for job in chain:
+            run_logged(job, in_process=parallel == 1)
+            print(f"  done in {job.seconds:7.1f} s: panovine {' '.join(job.args[:2])} -> {job.output.name}", flush=True)
 
     if parallel == 1:
-        for chain in chains:
+        for chain in todo:
             run_chain(chain)
-    else:
-        with ThreadPoolExecutor(max_workers=parallel) as pool:
-            for future in [pool.submit(run_chain, chain) for chain in chains]:
-                future.result()
-    return seconds
+        return
+    with ThreadPoolExecutor(max_workers=parallel) as pool:
+        for future in [pool.submit(run_chain, chain) for chain in todo]:
+            future.result()
 
 
 def epochs_for(store: Path, overrides: list[str], steps: int) -> int:
-    """Epochs of `store`'s training windows that come closest to `steps` optimiser steps."""
+    """Epochs of `store`'s training windows closest to `steps` optimiser steps."""
     from panovine.policy.config import load_config
     from panovine.policy.dataset import load_policy_data
 
-    config = load_config("sim-small", [*overrides, f"data.store={store}"])
+    config = load_config("sim-cnn", [*overrides, f"data.store={store}"])
     per_epoch = max(1, len(load_policy_data(config).train) // config.train.batch_size)
     return max(1, round(steps / per_epoch))
+
+
+def git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def cell(report: dict) -> dict:
+    from panovine.plots import wilson_interval
+
+    successes = report["successes"]
+    rollouts = report["rollouts"] if "rollouts" in report else report["episodes"]  # eval / sim expert reports
+    low, high = wilson_interval(successes, rollouts)
+    return {"successes": successes, "rollouts": rollouts, "success_rate": successes / max(rollouts, 1),
+            "ci95": [round(low, 3), round(high, 3)], "failures": report["failures"]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/sim_eval", help="working directory (default out/sim_eval)")
-    parser.add_argument("--course-demos", type=int, default=20, help="expert demonstrations of course (default 20)")
-    parser.add_argument("--reach-demos", type=int, default=30, help="expert demonstrations of reach (default 30)")
-    parser.add_argument("--seeds", type=int, default=10, help="evaluation rollouts per method and task (default 10)")
-    parser.add_argument("--train-steps", type=int, default=2000, help="optimiser steps per model, turned into epochs of its store (default 2000)")
+    parser.add_argument("--course-demos", type=int, default=40, help="expert demonstrations of course (default 40)")
+    parser.add_argument("--reach-demos", type=int, default=60, help="expert demonstrations of reach (default 60)")
+    parser.add_argument("--seeds", type=int, default=20, help="evaluation rollouts per method and task (default 20)")
+    parser.add_argument("--train-steps", type=int, default=1500, help="optimiser steps per model (default 1500)")
     parser.add_argument("--image-size", type=int, default=64, help="recorded view size (default 64)")
     parser.add_argument("--jobs", type=int, default=None, help="subprocesses at a time (default 2, one per core; --quick: 1, in this process)")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 2-s scenes, 2 demos, 1 seed, all in this process")
-    parser.add_argument("--fresh", action="store_true", help="delete --out first instead of reusing finished phases")
+    parser.add_argument("--fresh", action="store_true", help="delete --out first instead of reusing finished jobs")
+    parser.add_argument("--results", type=Path, default=None,
+                        help=f"where the JSON and the chart go (default {RESULTS}; --quick: inside --out)")
     args = parser.parse_args()
+    command = " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
 
     if args.jobs is None:
         args.jobs = 1 if args.quick else 2
-    # Jobs that run in this process (collection, --jobs 1) may render: torchvision (through timm) must
-    # load before the renderer makes its EGL context, as loading it afterwards segfaults
-    # (torchvision 0.29.1 with Mesa's EGL).
-    import panovine.policy.model  # noqa: F401
+    # Jobs that run in this process may render: torch (triton) and torchvision must load before the
+    # renderer makes its EGL context (the other order segfaults with llvmpipe).
+    import panovine.policy.training  # noqa: F401
+
     out = Path(args.out)
     if args.fresh and out.exists():
         shutil.rmtree(out)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
-    if args.quick:
-        demos, seeds, size = {"course": 2, "reach": 2}, 1, 32
-    else:
-        demos, seeds, size = {"course": args.course_demos, "reach": args.reach_demos}, args.seeds, args.image_size
+    results_dir = args.results or (out if args.quick else RESULTS)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    demos = {"course": 2, "reach": 2} if args.quick else {"course": args.course_demos, "reach": args.reach_demos}
+    seeds, size = (1, 32) if args.quick else (args.seeds, args.image_size)
     if args.quick:
         from panovine.sim.scenes import write_scene_with_time_limit
 
         scenes = {task: str(write_scene_with_time_limit(task, 2.0, out)) for task in TASKS}
     else:
         scenes = {task: task for task in TASKS}
-    train_overrides = list(QUICK_MODEL) if args.quick else []
     started = time.perf_counter()
-    phases: dict[str, float] = {}
 
-    # 1. demonstrations
+    # 1. demonstrations, one task after the other, each spread over the workers
     stores = {task: out / f"{task}.zarr" for task in TASKS}
-    phases["collect_s"] = 0.0
-    for task in TASKS:  # one task after the other, each spread over the workers
+    for task in TASKS:
         if stores[task].exists():
             continue
         partial = stores[task].with_name(stores[task].name + ".partial")  # renamed once complete
         shutil.rmtree(partial, ignore_errors=True)
-        command = ["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial), "--size", f"{size}x{size}", "--workers", str(args.jobs)]
-        started_task = time.perf_counter()
-        run_chains([[(command, out / "logs" / f"collect_{task}.log")]], 1, f"collect {task}")
-        phases["collect_s"] += time.perf_counter() - started_task
+        collect = Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial),
+                       "--size", f"{size}x{size}", "--workers", str(args.jobs)], out / "logs" / f"collect_{task}.log", stores[task])
+        run_chains([[collect]], 1, f"collect {task}")
         partial.rename(stores[task])
+    collect_s = time.perf_counter() - started
 
-    # 2.-3. train each method, then evaluate it on the same held-out seeds; replay needs no training
-    trained = sorted({(m, t) for m, t in PAIRS if m != "replay"})
-    runs = {pair: out / "runs" / f"{pair[0]}_{pair[1]}" for pair in trained}
+    # 2.-3. train each method, then evaluate it (and the rows that use its checkpoint) on the same seeds
     seed_range = f"{SEED_BASE}-{SEED_BASE + seeds - 1}"
-    results = {pair: out / "results" / f"{pair[0]}_{pair[1]}.json" for pair in PAIRS}
+    result = {(m.name, task): out / "results" / f"{m.name}_{task}.json" for m in METHODS for task in m.tasks}
+    run_dir = {(m.name, task): out / "runs" / f"{m.name}_{task}" for m in METHODS for task in m.tasks if m.train is not None}
     chains = []
-    # Longest first, so the short ones fill the other core at the end.
-    for method, task in sorted(PAIRS, key=lambda pair: TRAINING_COST[pair[0]], reverse=True):
-        chain = []
-        run = runs.get((method, task))
-        if run is not None and not (run / "latest" / "config.json").is_file():
-            shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
-            command = ["train", "--preset", "sim-small", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
-            overrides = [*METHOD_OVERRIDES[method], *train_overrides]
-            if not args.quick:
-                overrides.append(f"train.epochs={epochs_for(stores[task], overrides, args.train_steps)}")
-            for override in overrides:
-                command += ["--set", override]
-            chain.append((command, out / "logs" / f"train_{method}_{task}.log"))
-        if not results[(method, task)].is_file():
-            source = ["--replay", str(stores[task])] if method == "replay" else [str(run / "latest")]
-            command = ["eval", *source, "--task", scenes[task], "--seeds", seed_range, "--out", str(results[(method, task)]), "--threads", "1", "--no-progress"]
-            if method == "replay" and args.quick:
-                command += ["--replay-episode", "0"]
-            chain.append((command, out / "logs" / f"eval_{method}_{task}.log"))
-        if chain:
+    for method in sorted(METHODS, key=lambda m: m.cost, reverse=True):
+        for task in method.tasks:
+            if method.uses is not None:
+                continue  # evaluated in the chain of the method it uses
+            chain = []
+            if method.train is not None:
+                run = run_dir[(method.name, task)]
+                if not (run / "latest" / "config.json").is_file():
+                    shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
+                overrides = [*OURS, f"data.aux_choice={AUX_CHOICE[task]}", *method.train, *(QUICK_MODEL if args.quick else ())]
+                if not args.quick:
+                    overrides.append(f"train.epochs={epochs_for(stores[task], overrides, args.train_steps)}")
+                train = ["train", "--preset", "sim-cnn", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
+                for override in overrides:
+                    train += ["--set", override]
+                chain.append(Job(train, out / "logs" / f"train_{method.name}_{task}.log", run / "latest" / "config.json"))
+            evaluated = [method, *(m for m in METHODS if m.uses == method.name and task in m.tasks)]
+            for row in evaluated:
+                chain.append(evaluation(row, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick))
             chains.append(chain)
-    started_jobs = time.perf_counter()
-    job_seconds = run_chains(chains, args.jobs, "train and evaluate")
-    phases["train_and_eval_s"] = time.perf_counter() - started_jobs
+    train_started = time.perf_counter()
+    run_chains(chains, args.jobs, "train and evaluate")
+    train_and_eval_s = time.perf_counter() - train_started
 
-    # 4. the table
-    from panovine.episodes import EpisodeStore
-
-    reports = {pair: json.loads(path.read_text()) for pair, path in results.items()}
-    expert = {task: EpisodeStore(stores[task]).episodes for task in TASKS}
-    methods = ["expert (demos)", *dict.fromkeys(m for m, _ in PAIRS)]
+    # 4. the table, the JSON, the chart
+    cells = {key: cell(json.loads(path.read_text())) for key, path in result.items()}
     lines = ["| method | " + " | ".join(TASKS) + " |", "|---|" + "---|" * len(TASKS)]
-    for method in methods:
-        cells = []
+    for method in METHODS:
+        row = []
         for task in TASKS:
-            if method == "expert (demos)":
-                episodes = expert[task]
-                cells.append(f"{sum(e.success for e in episodes)}/{len(episodes)}")
-            elif (method, task) in reports:
-                report = reports[(method, task)]
-                failures = ", ".join(f"{k} {v}" for k, v in report["failures"].items())
-                cells.append(f"{report['successes']}/{report['rollouts']}" + (f" ({failures})" if failures else ""))
-            else:
-                cells.append("—")
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    print("\n".join(lines))
-    figures = {f"{task}_{method}": reports[(method, task)]["success_rate"] for method, task in PAIRS}
-    figures.update({f"{task}_expert_demo_success": sum(e.success for e in expert[task]) / max(1, len(expert[task])) for task in TASKS})
-    figures.update({"train_steps": {f"{m}_{t}": json.loads((run / "latest" / "config.json").read_text())["step"] for (m, t), run in runs.items()}})
-    figures.update({"rollouts_per_cell": seeds, "course_demos": demos["course"], "reach_demos": demos["reach"], "image_size": size, "quick": args.quick})
-    figures.update({k: round(v, 1) for k, v in phases.items()})
-    figures["job_s"] = job_seconds
-    figures["wall_s"] = round(time.perf_counter() - started, 1)
-    (out / "table.md").write_text("\n".join(lines) + "\n")
-    print(json.dumps(figures))
+            c = cells.get((method.name, task))
+            if c is None:
+                row.append("—")
+                continue
+            failures = ", ".join(f"{k} {v}" for k, v in c["failures"].items())
+            row.append(f"{c['successes']}/{c['rollouts']} [{c['ci95'][0]:.2f}, {c['ci95'][1]:.2f}]" + (f" ({failures})" if failures else ""))
+        lines.append(f"| {method.label} | " + " | ".join(row) + " |")
+    table = "\n".join(lines)
+    print(table)
+    wall = round(time.perf_counter() - started, 1)
+    report = {
+        "command": command,
+        "git_commit": git_commit(),
+        "wall_s": wall,
+        "collect_s": round(collect_s, 1),
+        "train_and_eval_s": round(train_and_eval_s, 1),
+        "rollouts_per_cell": seeds,
+        "evaluation_seeds": seed_range,
+        "demonstrations": demos,
+        "image_size": size,
+        "train_steps": {f"{m}_{t}": json.loads((run / "latest" / "config.json").read_text())["step"] for (m, t), run in run_dir.items()},
+        "quick": args.quick,
+        "methods": {m.name: m.label for m in METHODS},
+        "tasks": {task: {m.name: cells[(m.name, task)] for m in METHODS if (m.name, task) in cells} for task in TASKS},
+    }
+    from panovine.outputs import staged
+    from panovine.plots import plot_success_rates
+
+    with staged(results_dir / "sim_eval.json") as partial:
+        partial.write_text(json.dumps(report, indent=2) + "\n")
+    with staged(results_dir / "sim_eval.md") as partial:
+        partial.write_text(table + "\n")
+    rows = {m.label: {task: (cells[(m.name, task)]["successes"], cells[(m.name, task)]["rollouts"])
+                      for task in TASKS if (m.name, task) in cells} for m in METHODS}
+    plot_success_rates(rows, results_dir / "sim_eval.png", title=f"simulated benchmark, {seeds} rollouts per cell, 95% intervals")
+    print(json.dumps({f"{task}_{name}": c["success_rate"] for task, row in report["tasks"].items() for name, c in row.items()}
+                     | {"wall_s": wall, "rollouts_per_cell": seeds}))
+
+
+def evaluation(method: Method, task: str, scene: str, store: Path, run_dir: dict, seed_range: str, seeds: int,
+               result: dict, out: Path, quick: bool) -> Job:
+    """The job that fills `result[(method, task)]`."""
+    output = result[(method.name, task)]
+    log = out / "logs" / f"eval_{method.name}_{task}.log"
+    if method.name == "expert":
+        return Job(["sim", "expert", "--task", scene, "--seed-start", str(SEED_BASE), "--episodes", str(seeds),
+                    "--layouts", "cycle", "--json", "--out", str(output)], log, output)
+    held_out = "--pick" in method.eval_flags  # the held-out object: the one row that draws it
+    common = ["--task", scene, "--seeds", seed_range, "--cycle-layouts", "--out", str(output), "--threads", "1", "--no-progress",
+              *(() if held_out else ("--seen-only",)), *method.eval_flags]
+    if method.name == "replay":
+        return Job(["eval", "--replay", str(store), *(["--replay-episode", "0"] if quick else []), *common], log, output)
+    checkpoint = run_dir[(method.uses or method.name, task)] / "latest"
+    return Job(["eval", str(checkpoint), *common], log, output)
 
 
 if __name__ == "__main__":

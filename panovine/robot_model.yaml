@@ -24,9 +24,14 @@ joints:
 # (near its equator, where a 60 deg tilt looks out level), a distal pair first so that both sides are
 # watched as soon as a segment comes out, then a proximal pair and a lower distal pair; never
 # underneath (where the body rests on the floor).
+# Field of view: a camera tilted 60 deg off the body axis cannot see within (60 - hfov/2) deg of that
+# axis. With the 70 deg of a plain webcam that is 25 deg: an object the tip is aimed at is out of
+# every view for the whole approach, and the reach target was seen by at most two views for a moment
+# (policy/README, "What the cameras see"). Wide-angle 110 deg modules leave 5 deg: the target stays
+# in view while the body turns towards it.
 cameras:
   tilt_deg: 60     # optical axis to body axis
-  hfov_deg: 90
+  hfov_deg: 110
   mounts:
     - {s: 0.50, facing: distal,   azimuth_deg: 90,   offset: 0.03}
     - {s: 1.30, facing: distal,   azimuth_deg: 85,   offset: 0.03}

@@ -38,6 +38,9 @@ class ModelConfig:
     # recent motion: with it a policy can continue a turn by copying that motion instead of looking at
     # the views that started and will end it (the "copycat" shortcut).
     proprio_history: int | None = None
+    # Camera frame steps the policy encodes, the latest ones; None = obs_history. 1 halves the encoder's
+    # work (and hides the views' own motion, the same shortcut through the images).
+    image_history: int | None = None
     action_horizon: int = 8  # T_p, predicted action steps at the policy rate
     emb_dim: int = 768
     depth: int = 7
@@ -222,6 +225,7 @@ def _validate(config, prefix: str) -> None:
         need(0.0 <= config.attn_dropout < 1.0, "attn_dropout", "must be in [0, 1)")
         need(config.joint_actions in ("relative", "absolute"), "joint_actions", "must be relative or absolute")
         need(config.proprio_history is None or 1 <= config.proprio_history <= config.obs_history, "proprio_history", "must be in 1..obs_history or null")
+        need(config.image_history is None or 1 <= config.image_history <= config.obs_history, "image_history", "must be in 1..obs_history or null")
         need(config.aux_loss_weight >= 0.0, "aux_loss_weight", "must be >= 0")
     elif isinstance(config, DiffusionConfig):
         need(1 <= config.inference_steps <= config.train_steps, "inference_steps", "must be in [1, train_steps]")

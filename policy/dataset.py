@@ -121,13 +121,15 @@ class EpisodeInputs:
 
 
 class WindowDataset(Dataset):
-    """Samples: frames (T_o, C, 3, H, W) uint8 (only with cameras), revealed (T_o, C) bool, proprio
+    """Samples: frames (I, C, 3, H, W) uint8 of the latest I = image_history steps (only with cameras),
+    revealed (T_o, C) bool, proprio
     (T_o, 7) and actions (T_p, 7) float32, absolute; `privileged` (P,) and `aux_label` () only when
     `episode_inputs` holds them."""
 
     def __init__(
         self, store_path: str, windows: Windows, cameras: tuple[int, ...], proprio: np.ndarray, actions: np.ndarray,
         revealed: np.ndarray, image_size: tuple[int, int], episode_inputs: EpisodeInputs = EpisodeInputs(),
+        image_history: int | None = None,
     ):
         self.store_path = store_path
         self.windows = windows
@@ -137,6 +139,7 @@ class WindowDataset(Dataset):
         self.revealed = revealed
         self.image_size = image_size
         self.episode_inputs = episode_inputs
+        self.image_history = image_history or windows.obs_rows.shape[1]  # frames of the latest steps only
         self._store: EpisodeStore | None = None  # opened in the process that reads (each worker)
 
     def __len__(self) -> int:
@@ -145,10 +148,11 @@ class WindowDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         obs_rows = self.windows.obs_rows[index]
         height, width = self.image_size
-        frames = np.empty((len(obs_rows), len(self.cameras), 3, height, width), np.uint8)
+        image_rows = obs_rows[-self.image_history :]
+        frames = np.empty((len(image_rows), len(self.cameras), 3, height, width), np.uint8)
         if self.cameras and self._store is None:
             self._store = EpisodeStore(self.store_path)
-        for step, row in enumerate(obs_rows):
+        for step, row in enumerate(image_rows):
             for slot, camera in enumerate(self.cameras):
                 frames[step, slot] = self._store.frame(camera, int(row)).transpose(2, 0, 1)
         sample = {
@@ -314,7 +318,7 @@ def load_policy_data(config: PolicyConfig) -> PolicyData:
 
     def dataset(ids: list[int]) -> WindowDataset:
         windows = make_windows(store.episodes, ids, actions, config.model, data)
-        return WindowDataset(str(store.path), windows, cameras, proprio, actions, revealed, meta.image_size, inputs)
+        return WindowDataset(str(store.path), windows, cameras, proprio, actions, revealed, meta.image_size, inputs, config.model.image_history)
 
     return PolicyData(
         train=dataset(train_ids),

@@ -142,6 +142,7 @@ class DiffusionPolicy(nn.Module):
         self.action_horizon = model.action_horizon
         self.joints_relative = model.joint_actions == "relative"
         self.proprio_history = model.proprio_history or model.obs_history
+        self.image_history = model.image_history or model.obs_history
         width = model.emb_dim
 
         self.backbone = self.images = self.view_proj = None
@@ -153,7 +154,8 @@ class DiffusionPolicy(nn.Module):
             self.view_proj = nn.Linear(self.backbone.num_features, width)
         self.privileged_proj = nn.Linear(privileged_dim, width) if privileged_dim else None
         self.privileged_normalizer = RangeNormalizer(privileged_dim) if privileged_dim else None
-        self.aux_head = nn.Linear(width, aux_classes) if aux_classes and num_cameras else None
+        # Per camera, so that which view sees the target (left or right of the body) reaches the head.
+        self.aux_head = nn.Linear(num_cameras * width, aux_classes) if aux_classes and num_cameras else None
         self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES, width)
         self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding and num_cameras else None
         self.history_emb = nn.Parameter(torch.zeros(model.obs_history, width))
@@ -199,20 +201,21 @@ class DiffusionPolicy(nn.Module):
     def observation_tokens(
         self, frame_features: torch.Tensor | None, proprio: torch.Tensor, revealed: torch.Tensor, privileged: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """frame_features (B, T_o, C, D_enc) (None without cameras), proprio (B, T_o, 7) absolute,
-        revealed (B, T_o, C), privileged (B, P) -> tokens (B, T_o * C + K [+ 1], D), K the proprio steps
-        read, and a key padding mask (True = ignore) when masking unrevealed cameras."""
+        """frame_features (B, I, C, D_enc) of the latest I = image_history steps (None without cameras),
+        proprio (B, T_o, 7) absolute, revealed (B, T_o, C), privileged (B, P) -> tokens
+        (B, I * C + K [+ 1], D), K the proprio steps read, and a key padding mask (True = ignore) when
+        masking unrevealed cameras."""
         batch, steps = proprio.shape[:2]
         recent = proprio[:, -self.proprio_history :]
         obs = self.obs_normalizer.normalize(relative.proprio_features(recent))
         parts = [self.proprio_proj(obs) + self.history_emb[None, -self.proprio_history :]]
         ignore = [torch.zeros(batch, self.proprio_history, dtype=torch.bool, device=proprio.device)]
         if self.num_cameras:
-            views = self.view_proj(frame_features) + self.history_emb[None, :, None]
+            views = self.view_proj(frame_features) + self.history_emb[None, -self.image_history :, None]
             if self.camera_emb is not None:
                 views = views + self.camera_emb[None, None]
-            parts.insert(0, views.reshape(batch, steps * self.num_cameras, -1))
-            ignore.insert(0, ~revealed.bool().reshape(batch, -1))
+            parts.insert(0, views.reshape(batch, self.image_history * self.num_cameras, -1))
+            ignore.insert(0, ~revealed[:, -self.image_history :].bool().reshape(batch, -1))
         if self.privileged_proj is not None:
             if privileged is None:
                 raise PolicyError("this policy is the privileged upper bound: it needs the scene vector")
@@ -262,12 +265,13 @@ class DiffusionPolicy(nn.Module):
         return loss
 
     def aux_loss(self, features: torch.Tensor, revealed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-        """Cross-entropy of the scene choice predicted from the mean embedding of the latest step's
-        revealed views (label -1: unknown, ignored)."""
+        """Cross-entropy of the scene choice predicted from the latest step's view embeddings, camera by
+        camera (hidden ones zeroed; label -1: unknown, ignored)."""
         views = self.view_proj(features[:, -1])
-        shown = revealed[:, -1].to(views.dtype)[..., None]
-        pooled = (views * shown).sum(1) / shown.sum(1).clamp(min=1.0)
-        logits = self.aux_head(pooled)
+        if self.camera_emb is not None:
+            views = views + self.camera_emb[None]
+        views = views * revealed[:, -1].to(views.dtype)[..., None]
+        logits = self.aux_head(views.flatten(1))
         if bool((labels >= 0).any()):
             return F.cross_entropy(logits, labels, ignore_index=-1)
         return logits.sum() * 0.0

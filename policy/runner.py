@@ -121,7 +121,8 @@ class PolicyRunner:
             return None
         features = None
         if self.cameras:
-            stacked = torch.stack([e.features for e in self._history]) if self.cache_embeddings else self._encode(torch.stack([e.frames for e in self._history]))
+            recent = list(self._history)[-self.policy.image_history :]
+            stacked = torch.stack([e.features for e in recent]) if self.cache_embeddings else self._encode(torch.stack([e.frames for e in recent]))
             features = stacked[None]
         privileged = None
         if self.needs_scene_vector:

@@ -47,6 +47,9 @@ _TRACK_RATE_DEG = 8.0
 _TRACK_SLOW_ABOVE_DEG = 5.0  # a track grows slower while more than this is still to turn
 _TRACK_SLOW = 0.3  # share of the cruise feed while turning
 _OUT_OF_TUBE = 0.05  # m a joint must be out before a track turns it
+# A track steers on an object only when a view shows a good part of it (this many of its 11 sample
+# points, about a third): a sliver at the edge of one view is nothing an operator, or a policy, acts on.
+_TRACK_MIN_POINTS = 3
 
 
 @dataclass(frozen=True)
@@ -294,7 +297,7 @@ class ScriptedExpert:
         in_sight = [
             o for o in physics.objects
             if o.role == step.role and not o.knocked_over
-            and in_view(physics, physics.model, object_sample_points(o), self._aspect).any()
+            and in_view(physics, physics.model, object_sample_points(o), self._aspect, min_points=_TRACK_MIN_POINTS).any()
         ]
         joints = physics.model.joints
         out = [j for j, spec in enumerate(joints) if spec.axis == "yaw" and physics.length >= spec.s + _OUT_OF_TUBE]

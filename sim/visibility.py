@@ -36,10 +36,11 @@ def object_sample_points(obj: FreeObject) -> np.ndarray:
 
 
 def in_view(
-    physics: VinePhysics, model: RobotModel, points: np.ndarray, aspect: float = 1.0, occluders: ShapeSet | None = None
+    physics: VinePhysics, model: RobotModel, points: np.ndarray, aspect: float = 1.0, occluders: ShapeSet | None = None,
+    min_points: int = 1,
 ) -> np.ndarray:
-    """(C,) bool: does revealed camera i see at least one of `points` (N, 3)? `aspect` is image
-    height / width (the vertical field follows it, square pixels); `occluders` defaults to the
+    """(C,) bool: does revealed camera i see at least `min_points` of `points` (N, 3)? `aspect` is
+    image height / width (the vertical field follows it, square pixels); `occluders` defaults to the
     physics' static scene."""
     poses, revealed = camera_poses(physics, model)
     tan_h = np.tan(np.deg2rad(model.camera_hfov_deg) / 2)
@@ -54,7 +55,8 @@ def in_view(
     if len(camera_of):
         origins = poses[cameras[camera_of], :3, 3]
         clear = _clear(origins, points[point_of], occluders if occluders is not None else physics.static)
-        seen[cameras[camera_of[clear]]] = True
+        counts = np.bincount(camera_of[clear], minlength=len(cameras))
+        seen[cameras[counts >= min_points]] = True
     return seen
 
 

@@ -1,5 +1,5 @@
 """bench/sim_eval.py --quick: the whole comparison pipeline (collect, train per method, evaluate on the
-same seeds, table) on a tiny model and 2-second scenes."""
+same seeds, table, JSON, chart) on a tiny model and 2-second scenes."""
 
 from __future__ import annotations
 
@@ -9,20 +9,44 @@ import sys
 from pathlib import Path
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "sim_eval.py"
+ROWS = {
+    "course": {"expert", "ours", "ours_black_frames", "no_rebalancing", "replay", "privileged", "proprio_only"},
+    "reach": {"expert", "ours", "ours_black_frames", "ours_held_out_object", "single_camera", "replay", "privileged", "proprio_only"},
+}
 
 
-def test_sim_eval_quick_runs_every_method_and_prints_the_table(tmp_path):
-    done = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(tmp_path / "se")], capture_output=True, text=True, timeout=300)
+def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path):
+    out = tmp_path / "se"
+    done = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:] + done.stdout[-3000:]
     lines = done.stdout.strip().splitlines()
     figures = json.loads(lines[-1])
-    for cell in ("course_ours", "course_no_rebalancing", "course_replay", "reach_ours", "reach_single_camera", "reach_replay"):
-        assert 0.0 <= figures[cell] <= 1.0
-    assert figures["quick"] is True and figures["rollouts_per_cell"] == 1
+    assert figures["rollouts_per_cell"] == 1
+    for task, rows in ROWS.items():
+        for row in rows:
+            assert 0.0 <= figures[f"{task}_{row}"] <= 1.0
     table = [line for line in lines if line.startswith("|")]
-    assert table[0] == "| method | course | reach |"
-    assert {row.split("|")[1].strip() for row in table[2:]} == {"expert (demos)", "ours", "no_rebalancing", "replay", "single_camera"}
-    results = sorted(p.name for p in (tmp_path / "se" / "results").iterdir())
-    assert len(results) == 6
-    for name in results:  # every method ran on the same seeds
-        assert [r["seed"] for r in json.loads((tmp_path / "se" / "results" / name).read_text())["per_rollout"]] == [1000]
+    assert table[0] == "| method | course | reach |" and len(table) == 2 + 9
+
+    report = json.loads((out / "sim_eval.json").read_text())
+    assert report["quick"] is True and report["evaluation_seeds"] == "1000-1000"
+    assert report["command"].endswith("--quick --out " + str(out)) and report["wall_s"] > 0
+    assert {task: set(cells) for task, cells in report["tasks"].items()} == ROWS
+    for cells in report["tasks"].values():
+        for c in cells.values():
+            assert c["rollouts"] == 1 and c["successes"] in (0, 1)
+            low, high = c["ci95"]
+            assert 0.0 <= low <= c["success_rate"] <= high <= 1.0
+    assert (out / "sim_eval.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "sim_eval.md").read_text().splitlines()[0] == table[0]
+
+    # every policy row ran on the same seed; the privileged and blind rows never saw a camera
+    for path in (out / "results").glob("*.json"):
+        data = json.loads(path.read_text())
+        if "per_rollout" in data:
+            assert [r["seed"] for r in data["per_rollout"]] == [1000]
+    for task in ROWS:
+        privileged = json.loads((out / "runs" / f"privileged_{task}" / "latest" / "config.json").read_text())
+        assert privileged["cameras"] == [] and privileged["config"]["data"]["privileged"] is True and privileged["privileged_dim"] > 0
+        ours = json.loads((out / "runs" / f"ours_{task}" / "latest" / "config.json").read_text())
+        assert len(ours["cameras"]) == 19 and ours["config"]["data"]["privileged"] is False and ours["privileged_dim"] == 0
