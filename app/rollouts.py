@@ -1,7 +1,7 @@
 """Whole episodes on the in-process simulator, run by the one control loop: the scripted expert in closed
-loop (optionally handing every step to a recorder), and the open-loop replay of a recorded action
-sequence in another episode (the paper's replay baseline). Used by `panovine sim`, the benchmark and the
-tests.
+loop (optionally handing every step to a recorder), a policy's episode that the expert takes over
+halfway (correction data), and the open-loop replay of a recorded action sequence in another episode (the
+paper's replay baseline). Used by `panovine sim`, the benchmark and the tests.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from panovine.app import loop
-from panovine.app.controllers import REPLAY_GRACE_S, ActionReplay, ExpertDriver
+from panovine.app.controllers import REPLAY_GRACE_S, ActionReplay, ChunkFollower, ExpertDriver, Takeover
 from panovine.robot import CONTROL_HZ, Observation, PositionAction
 from panovine.sim.robot import SimRobot
 from panovine.sim.task import TaskStatus
@@ -36,16 +36,20 @@ class EpisodeResult:
 
 
 class _Actions(loop.Listener):
-    """Keeps every commanded position action; hands (observation, action) to `on_step` if given."""
+    """Keeps every commanded position action; hands (observation, action) to `on_step` if given, for the
+    steps that `recording()` (default: all) says are recorded."""
 
-    def __init__(self, on_step: Callable[[Observation, PositionAction], None] | None):
+    def __init__(self, on_step: Callable[[Observation, PositionAction], None] | None, recording: Callable[[], bool] = lambda: True):
         self.on_step_callback = on_step
+        self.recording = recording
         self.vectors: list[np.ndarray] = []
 
     def wants_observation(self, step: int) -> bool:
-        return self.on_step_callback is not None
+        return self.on_step_callback is not None and self.recording()
 
     def on_step(self, robot, step: loop.Step) -> None:
+        if not self.recording():
+            return
         if self.on_step_callback is not None:
             self.on_step_callback(step.observation, step.decision.action)
         self.vectors.append(step.decision.action.vector())
@@ -61,6 +65,23 @@ def run_expert(
     actions = _Actions(on_step)
     start = time.perf_counter()
     loop.run(robot, ExpertDriver(), hz=control_hz, listeners=[actions])
+    return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
+
+
+def run_takeover(
+    robot: SimRobot,
+    controller,
+    at_s: float,
+    on_step: Callable[[Observation, PositionAction], None] | None = None,
+    control_hz: float = CONTROL_HZ,
+) -> EpisodeResult:
+    """The chunk `controller` (a trained policy) drives `robot` for `at_s` seconds, then the scripted expert
+    takes over and ends the episode. Only the expert's steps are handed to `on_step` and kept in the
+    result's actions: none when the task ended before the handover."""
+    takeover = Takeover(ChunkFollower(controller, control_hz), at_s, control_hz)
+    actions = _Actions(on_step, recording=lambda: takeover.taken)
+    start = time.perf_counter()
+    loop.run(robot, takeover, hz=control_hz, listeners=[actions])
     return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
 
 

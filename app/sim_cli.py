@@ -6,7 +6,9 @@
 
 `view` runs the scripted expert (to the end of the episode, or to `--at` seconds) and writes the 19
 camera views as a labelled grid above a top and a side schematic of the body in the scene.
-`collect` records expert demonstrations at 15 Hz into a demonstration store (appending if it exists).
+`collect` records expert demonstrations at 15 Hz into a demonstration store (appending if it exists);
+with `--takeover CHECKPOINT` a trained policy drives each episode first and the expert takes over at a
+time drawn per seed, so the store gains demonstrations of recovering from where the policy goes wrong.
 `expert` measures the expert's success rate without rendering; with `--replay-from` it instead replays
 that seed's expert actions open loop in every episode (the replay baseline).
 """
@@ -14,6 +16,7 @@ that seed's expert actions open loop in every episode (the replay baseline).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import multiprocessing
@@ -26,7 +29,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from panovine.app.arguments import CommandError, image_size_arg, positive_int_arg
+from panovine.app.arguments import CommandError, image_size_arg, positive_int_arg, positive_number
 from panovine.app.robots import RobotSpec, build_robot, store_meta
 from panovine.robot import CAMERA_IMAGE_SIZE, CONTROL_HZ, LEARNING_IMAGE_SIZE
 
@@ -62,6 +65,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     _episode_arguments(collect, 40)
     collect.add_argument("--out", type=Path, required=True, help="the store (.zarr directory)")
     collect.add_argument("--workers", type=positive_int_arg, default=1, help="parallel processes (default 1)")
+    collect.add_argument("--takeover", type=Path, default=None, metavar="CHECKPOINT",
+                         help="correction data: this policy drives each episode first and the expert takes over from "
+                              "where it left the robot; only the expert's part is recorded")
+    collect.add_argument("--takeover-within", type=positive_number, default=12.0, metavar="SECONDS",
+                         help="with --takeover: the handover comes at a time drawn per seed in [0, SECONDS) (default 12)")
     _layout_argument(collect)
     _size_argument(collect, LEARNING_IMAGE_SIZE)
     collect.set_defaults(func=run_collect)
@@ -179,24 +187,47 @@ def run_sheet(args: argparse.Namespace) -> int:
 def _record_episode(job: tuple) -> tuple[int, str, dict]:
     """One episode into its own store at `part` (so that parallel workers never share a writer)."""
     from panovine.episodes import EpisodeWriter
-    from panovine.app.rollouts import run_expert
+    from panovine.app.rollouts import run_expert, run_takeover
 
     args, seed, part = job
     robot = _robot(args, seed, render=True, size=args.size)
     with robot, EpisodeWriter(part, store_meta(robot)) as writer:
         with writer.episode(task=robot.spec.name, seed=seed) as episode:
-            result = run_expert(robot, on_step=episode.add)
+            info = {}
+            if args.takeover is None:
+                result = run_expert(robot, on_step=episode.add)
+            else:
+                at_s = float(np.random.default_rng([seed, 7]).uniform(0.0, args.takeover_within))
+                result = run_takeover(robot, _takeover_policy(args.takeover), at_s, on_step=episode.add)
+                info = {"takeover_s": round(at_s, 3), "takeover_policy": str(args.takeover)}
+                if not result.steps:  # the policy ended the episode before the handover: nothing to learn from
+                    episode.discard()
+                    return seed, None, {"success": None, "failure": "ended_before_takeover", "wall": result.wall_seconds}
             info = {"failure": result.status.failure, "duration_s": round(result.status.t, 3),
                     "layout": result.picks, "buckles": result.buckles, "renderer": robot.render_backend,
-                    "scene_vector": robot.scene_vector().tolist()}
+                    "scene_vector": robot.scene_vector().tolist(), **info}
             episode.finish(success=result.status.success, info=info)
     return seed, part, {"success": result.status.success, "failure": result.status.failure, "wall": result.wall_seconds}
+
+
+@functools.lru_cache(maxsize=1)
+def _takeover_policy(checkpoint: Path):
+    """The policy a collect worker's episodes start with (loaded once per worker process)."""
+    import torch
+
+    from panovine.policy.evaluation import PolicyController
+    from panovine.policy.runner import PolicyRunner
+
+    torch.set_num_threads(1)
+    return PolicyController(PolicyRunner.from_checkpoint(checkpoint, device="cpu"))
 
 
 def run_collect(args: argparse.Namespace) -> int:
     from panovine.episodes import EpisodeStore, EpisodeWriter, StoreError
 
     seeds = list(range(args.seed_start, args.seed_start + args.episodes))
+    if args.takeover is not None:
+        _takeover_policy(args.takeover)  # a checkpoint that does not load fails here, before any episode
     probe = _robot(args, seeds[0], render=False, size=args.size)
     meta = store_meta(probe)
     try:
@@ -217,8 +248,9 @@ def run_collect(args: argparse.Namespace) -> int:
                 nonlocal next_seed
                 while next_seed < len(seeds) and seeds[next_seed] in done:
                     part = done.pop(seeds[next_seed])
-                    writer.copy_episode(EpisodeStore(part), 0)
-                    shutil.rmtree(part, ignore_errors=True)
+                    if part is not None:  # None: nothing recorded (a takeover that never came)
+                        writer.copy_episode(EpisodeStore(part), 0)
+                        shutil.rmtree(part, ignore_errors=True)
                     next_seed += 1
 
             def record(result) -> None:

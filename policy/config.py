@@ -78,6 +78,7 @@ class AugmentConfig:
     saturation: float = 0.5
     hue: float = 0.08  # fraction of a full hue turn
     camera_dropout: float = 0.1  # probability that a camera is black for a whole training window
+    shift: float = 0.0  # random translation of each image by up to this fraction of its side (edges repeated)
 
 
 @dataclass(frozen=True)
@@ -235,6 +236,7 @@ def _validate(config, prefix: str) -> None:
     elif isinstance(config, AugmentConfig):
         need(0.0 <= config.camera_dropout < 1.0, "camera_dropout", "must be in [0, 1)")
         need(0.0 <= config.hue <= 0.5, "hue", "must be in [0, 0.5]")
+        need(0.0 <= config.shift < 0.5, "shift", "must be in [0, 0.5)")
         for name in ("brightness", "contrast", "saturation"):
             need(0.0 <= getattr(config, name) < 1.0, name, "must be in [0, 1)")
     elif isinstance(config, DataConfig):

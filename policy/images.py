@@ -1,7 +1,7 @@
 """The image pipeline, in one place: uint8 RGB frames -> what the encoder expects.
 
-Order: to float in [0, 1] -> resize to the encoder's square input -> (training only) per-image colour
-jitter and per-camera dropout to black -> normalise with the encoder's own pretrained mean/std (CLIP's
+Order: to float in [0, 1] -> resize to the encoder's square input -> (training only) per-image random
+shift, colour jitter and per-camera dropout to black -> normalise with the encoder's own pretrained mean/std (CLIP's
 for the paper preset, never a hard-coded ImageNet one). Jitter and dropout follow `nn.Module.training`,
 so `policy.eval()` switches them off. A black frame (dropped, hidden or dead camera) stays black under
 jitter, which is what the robot gives at run time.
@@ -62,6 +62,20 @@ def color_jitter(images: torch.Tensor, augment: AugmentConfig, generator: torch.
     return torch.baddbmm(offset[..., None], matrix, flat).clamp_(0.0, 1.0).view_as(images)
 
 
+def random_shift(images: torch.Tensor, pixels: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Each image translated by its own whole-pixel offset in [-pixels, pixels] on both axes, the edge
+    rows and columns repeated into the gap (DrQ's shift; diffusion_policy's random crop does the same job
+    for a from-scratch encoder on few demonstrations). images: (N, C, H, W)."""
+    if pixels <= 0:
+        return images
+    n, _, height, width = images.shape
+    padded = F.pad(images, (pixels,) * 4, mode="replicate")
+    dy, dx = (torch.randint(0, 2 * pixels + 1, (2, n), generator=generator, device=images.device))
+    rows = (dy[:, None] + torch.arange(height, device=images.device))[:, :, None]
+    cols = (dx[:, None] + torch.arange(width, device=images.device))[:, None, :]
+    return padded[torch.arange(n, device=images.device)[:, None, None], :, rows, cols].permute(0, 3, 1, 2).contiguous()
+
+
 class ImagePipeline(nn.Module):
     def __init__(self, input_size: int, mean: tuple[float, float, float], std: tuple[float, float, float], augment: AugmentConfig):
         super().__init__()
@@ -82,6 +96,7 @@ class ImagePipeline(nn.Module):
         if x.shape[-2:] != (self.input_size, self.input_size):
             x = F.interpolate(x, size=(self.input_size, self.input_size), mode="bilinear", antialias=True, align_corners=False)
         if self.training:
+            x = random_shift(x, round(self.augment.shift * self.input_size), generator)
             x = color_jitter(x, self.augment, generator)
             if keep is not None:
                 x.mul_(keep.expand(lead).reshape(-1, 1, 1, 1).to(x.dtype))

@@ -154,6 +154,33 @@ def test_clip_preset_takes_clip_statistics_not_imagenet():
     assert policy.images.input_size == 224
 
 
+def test_random_shift_translates_each_image_by_whole_pixels_within_the_bound():
+    from panovine.policy.images import random_shift
+
+    images = torch.rand(64, 3, 12, 12)
+    shifted = random_shift(images, 2, torch.Generator().manual_seed(0))
+    padded = torch.nn.functional.pad(images, (2, 2, 2, 2), mode="replicate")
+    offsets = set()
+    for image, out in zip(padded, shifted):
+        found = [(dy, dx) for dy in range(5) for dx in range(5) if torch.equal(image[:, dy : dy + 12, dx : dx + 12], out)]
+        assert len(found) == 1  # exactly one whole-pixel crop of the padded image
+        offsets.add(found[0])
+    assert len(offsets) > 10  # per image, not one shift for the batch
+    assert torch.equal(random_shift(images, 0), images)
+    black = torch.zeros(4, 3, 12, 12)
+    assert torch.equal(random_shift(black, 3), black)  # a dropped or hidden camera stays black
+
+
+def test_shift_is_training_only():
+    policy = fitted_policy(tiny_config("augment.shift=0.2", "augment.brightness=0", "augment.contrast=0", "augment.saturation=0", "augment.hue=0"))
+    frames = torch.randint(1, 256, (4, 3, 16, 16), dtype=torch.uint8)
+    pipeline = policy.images
+    pipeline.eval()
+    torch.testing.assert_close(pipeline(frames), pipeline(frames))
+    pipeline.train()
+    assert not torch.allclose(pipeline(frames, None, torch.Generator().manual_seed(1)), pipeline.eval()(frames))
+
+
 def test_camera_dropout_gives_black_frames_for_the_whole_window():
     policy = fitted_policy(tiny_config("augment.camera_dropout=0.5"))
     pipeline = policy.images.train()

@@ -1,0 +1,92 @@
+"""Correction data by expert takeover: a policy drives, the scripted expert takes the controls at a set
+time from the state the policy left, and only the expert's part is recorded (`panovine sim collect
+--takeover`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from panovine.app.cli import main
+from panovine.app.rollouts import run_takeover
+from panovine.episodes import EpisodeStore
+from panovine.policy.config import load_config
+from panovine.policy.evaluation import ReplayController
+from panovine.policy.synthetic import write_synthetic_store
+from panovine.policy.training import train
+from panovine.sim.expert import ScriptedExpert
+from panovine.sim.robot import SimRobot
+from panovine.sim.scenes import write_scene_with_time_limit
+from policy_support import TINY_MODEL, TINY_TRAINING
+
+
+class SpyRobot(SimRobot):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.commands: list[np.ndarray] = []
+
+    def command(self, action):
+        self.commands.append(action.vector())
+        super().command(action)
+
+
+def wrong_turn(steps: int) -> np.ndarray:
+    """Grow a little while turning joint 0 hard to the left: somewhere no demonstration goes."""
+    actions = np.zeros((steps, 7), np.float32)
+    actions[:, 0] = 1.2 + 0.004 * np.arange(steps)
+    actions[:, 1] = np.deg2rad(-40.0)
+    return actions
+
+
+def test_the_expert_takes_over_where_the_policy_left_the_robot_and_only_its_steps_are_recorded():
+    recorded = []
+    with SpyRobot(task="reach", seed=3, image_size=(16, 16), render=True, picks={"placement": "left_near"}) as robot:
+        policy = ReplayController(wrong_turn(300), control_hz=15.0, period=0.2)
+        result = run_takeover(robot, policy, at_s=2.0, on_step=lambda obs, action: recorded.append((obs, action)))
+    handover = 30  # 2 s at 15 Hz
+    commanded = np.stack(robot.commands)
+    np.testing.assert_allclose(commanded[:handover], wrong_turn(300)[:handover], atol=1e-6)  # the policy's part
+    assert len(recorded) == len(commanded) - handover == result.steps  # the expert's part, every step of it
+    np.testing.assert_allclose(np.stack([a.vector() for _, a in recorded]), commanded[handover:], atol=1e-6)
+    assert all(obs is not None and obs.frames.shape[0] == 19 for obs, _ in recorded)
+    # The expert starts from the policy's wrong turn (it holds the joints where it finds them) and steers back.
+    first = recorded[0][1].joint_angles[0]
+    assert first < np.deg2rad(-20.0)
+    assert max(a.joint_angles[0] for _, a in recorded) > first + np.deg2rad(10.0)
+
+
+def test_no_expert_steps_when_the_task_ends_before_the_handover(tmp_path):
+    scene = write_scene_with_time_limit("reach", 1, tmp_path)
+    with SimRobot(task=str(scene), seed=0, image_size=(16, 16), render=False) as robot:
+        result = run_takeover(robot, ReplayController(wrong_turn(60), 15.0, 0.2), at_s=5.0)
+    assert result.status.done and result.steps == 0
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    store = write_synthetic_store(tmp_path_factory.mktemp("takeover") / "demo.zarr", episodes=2, frames=24, image_size=(16, 16))
+    config = load_config("sim-small", [*TINY_MODEL, *TINY_TRAINING, "data.val_fraction=0", "train.epochs=1", f"data.store={store}"])
+    return train(config, tmp_path_factory.mktemp("run") / "tiny", progress=False).checkpoint
+
+
+def test_collect_with_takeover_appends_the_expert_parts_as_demonstrations(checkpoint, tmp_path, capsys):
+    out = tmp_path / "corrections.zarr"
+    args = ["sim", "collect", "--task", "reach", "--episodes", "2", "--seed-start", "40", "--size", "16x16",
+            "--takeover", str(checkpoint), "--takeover-within", "3", "--out", str(out)]
+    assert main(args) == 0
+    episodes = EpisodeStore(out).episodes
+    assert [e.seed for e in episodes] == [40, 41]
+    for e in episodes:
+        assert 0.0 <= e.info["takeover_s"] < 3.0 and e.info["takeover_policy"] == str(checkpoint)
+        # Only the expert's part: the recording is shorter than the episode by the policy's seconds.
+        assert e.end - e.start == pytest.approx(15.0 * (e.info["duration_s"] - e.info["takeover_s"]), abs=2)
+
+
+def test_collect_refuses_a_takeover_checkpoint_that_does_not_load(tmp_path, capsys):
+    bad = tmp_path / "nothing"
+    bad.mkdir()
+    out = tmp_path / "corrections.zarr"
+    code = main(["sim", "collect", "--task", "reach", "--episodes", "1", "--takeover", str(bad), "--out", str(out)])
+    assert code in (1, 2)
+    assert str(bad) in capsys.readouterr().err
+    assert not out.exists()
