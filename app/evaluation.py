@@ -11,18 +11,20 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from panovine.app import loop
 from panovine.app.controllers import ChunkFollower
 from panovine.app.robots import RobotSpec, build_robot
 from panovine.montage import view_grid
+from panovine.outputs import Staging
 from panovine.policy.evaluation import EvalReport, Rollout
+from panovine.progress import progress_bar
 from panovine.robot import CONTROL_HZ, Robot
 
 
 class _Video(loop.Listener):
-    """The 19-view grid at every policy tick, with the time and verdict in a strip below it."""
+    """The 19-view grid at every policy tick, with the time and verdict in a strip below it; written under
+    a temporary name and renamed when the rollout ended (a failed or interrupted one leaves no video)."""
 
     MIN_TILE_WIDTH = 128  # small learning views are enlarged so that people can see them
 
@@ -31,6 +33,7 @@ class _Video(loop.Listener):
         self.follower = follower
         self.fps = fps
         self._writer = None
+        self._staging: Staging | None = None
 
     def wants_observation(self, step: int) -> bool:
         return self.follower.is_tick(step)
@@ -40,13 +43,15 @@ class _Video(loop.Listener):
             self.add(step.observation, f"t={step.t:5.1f}s")
 
     def on_end(self, robot: Robot, result: loop.LoopResult) -> None:
+        complete = False
         try:
             if result.stop == "verdict":  # the last frame shows how it ended
                 status = robot.task_status()
                 verdict = "SUCCESS" if status.success else f"FAILED: {status.failure}"
                 self.add(robot.observe(), f"t={result.duration_s:5.1f}s {verdict}")
+            complete = result.stop in ("verdict", "duration", "controller")  # not interrupted, no exception
         finally:
-            self.close()
+            self.close(complete)
 
     def add(self, obs: Observation, text: str) -> None:
         frames = obs.frames
@@ -59,19 +64,29 @@ class _Video(loop.Listener):
         grid = np.concatenate([grid, strip], axis=0)
         if self._writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (grid.shape[1], grid.shape[0]))
+            self._staging = Staging(self.path)
+            self._writer = cv2.VideoWriter(str(self._staging.partial), cv2.VideoWriter_fourcc(*"mp4v"), self.fps,
+                                           (grid.shape[1], grid.shape[0]))
         self._writer.write(cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
 
-    def close(self) -> None:
+    def close(self, complete: bool = True) -> None:
         if self._writer is not None:
             self._writer.release()
+            self._writer = None
+        if self._staging is not None:
+            staging, self._staging = self._staging, None
+            if complete:
+                staging.commit()
+            else:
+                staging.discard()
 
 
-def rollout(robot, controller, control_hz: float = CONTROL_HZ, video: Path | None = None) -> Rollout:
-    """Run one episode on `robot` (a simulated robot) until the task judges it; returns the outcome."""
+def rollout(robot, controller, control_hz: float = CONTROL_HZ, video: Path | None = None, listeners=()) -> Rollout:
+    """Run one episode on `robot` (a simulated robot) until the task judges it; returns the outcome.
+    `listeners` see every step too (a viewer)."""
     first_latency = len(controller.latencies_ms)
     follower = ChunkFollower(controller, control_hz)
-    listeners = [] if video is None else [_Video(video, follower, 1.0 / controller.period)]
+    listeners = list(listeners) + ([] if video is None else [_Video(video, follower, 1.0 / controller.period)])
     start = robot.now()
     loop.run(robot, follower, hz=control_hz, listeners=listeners)
     status = robot.task_status()
@@ -99,25 +114,26 @@ def evaluate(
     video_dir: Path | None = None,
     render_backend: str = "auto",
     progress: bool = True,
+    listeners=(),
     held_out: bool = True,
     picks: dict[str, str] | None = None,
     cycle_layouts: bool = False,
 ) -> EvalReport:
-    """Roll `controller` out once per seed on `task`. `held_out`: the scene's held-out options may be
-    drawn (False: only what demonstrations see); `picks` forces options; `cycle_layouts` gives seed S
-    layout number S of the scene's cycle (`sim.scenes.cycled_picks`), so that any 5 consecutive seeds
-    of reach cover its 5 placements."""
+    """Roll `controller` out once per seed on `task`; `listeners` see every step of every rollout (a
+    viewer). `held_out`: the scene's held-out options may be drawn (False: only what demonstrations see);
+    `picks` forces options; `cycle_layouts` gives seed S layout number S of the scene's cycle
+    (`sim.scenes.cycled_picks`), so that any 5 consecutive seeds of reach cover its 5 placements."""
     from panovine.sim.scenes import SceneSpec, cycled_picks
 
     scene = SceneSpec.load(task) if cycle_layouts else None
     rollouts = []
-    bar = tqdm(seeds, desc=f"{method} on {task}", unit="rollout", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(seeds, desc=f"{method} on {task}", unit="rollout", enabled=progress)
     for seed in bar:
         video = None if video_dir is None else Path(video_dir) / f"{method}_{task}_seed{seed}.mp4"
         layout = {**(cycled_picks(scene, seed, demonstration=not held_out) if scene is not None else {}), **(picks or {})}
         spec = RobotSpec("sim", None, task=task, seed=seed, image_size=image_size, render_backend=render_backend,
                          render=controller.observes or video is not None, demonstration=not held_out, picks=layout)
         with build_robot(spec) as robot:
-            rollouts.append(rollout(robot, controller, control_hz, video))
+            rollouts.append(rollout(robot, controller, control_hz, video, listeners))
         bar.set_postfix(success=f"{sum(r.success for r in rollouts)}/{len(rollouts)}")
     return EvalReport(method, task, rollouts)

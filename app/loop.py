@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
 import numpy as np
-from tqdm import tqdm
 
+from panovine.progress import progress_bar
 from panovine.robot import CONTROL_HZ, Observation, PositionAction, RateAction, Robot
 
 
@@ -38,6 +38,7 @@ from panovine.robot import CONTROL_HZ, Observation, PositionAction, RateAction, 
 class Decision:
     action: PositionAction | RateAction  # what the robot is commanded this step
     target: PositionAction | None = None  # the absolute target it stands for: what a demonstration records
+    plan: np.ndarray | None = field(default=None, repr=False)  # (K, 7) targets it predicted this step, if any
 
     @classmethod
     def position(cls, action: PositionAction) -> "Decision":
@@ -170,13 +171,13 @@ class Progress(Listener):
     def __init__(self, desc: str, *, hz: float = CONTROL_HZ, duration: float | None = None, postfix=None,
                  enabled: bool = True):
         total = None if duration is None else round(duration * hz)
-        self.bar = tqdm(desc=desc, total=total, unit="step", dynamic_ncols=True, disable=not enabled)
+        self.bar = progress_bar(desc=desc, total=total, unit="step", enabled=enabled)
         self.postfix = postfix
 
     def on_step(self, robot: Robot, step: Step) -> None:
-        self.bar.update()
-        if self.postfix is not None:
+        if self.postfix is not None:  # before the count: a log line shows the numbers of its own step
             self.bar.set_postfix_str(self.postfix(), refresh=False)
+        self.bar.update()
 
     def on_end(self, robot: Robot, result: LoopResult) -> None:
         self.bar.close()

@@ -7,7 +7,7 @@ paper's replay baseline). Used by `panovine sim`, the benchmark and the tests.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,12 +59,14 @@ def run_expert(
     robot: SimRobot,
     on_step: Callable[[Observation, PositionAction], None] | None = None,
     control_hz: float = CONTROL_HZ,
+    listeners: Sequence[loop.Listener] = (),
 ) -> EpisodeResult:
     """Drive `robot` with the scripted expert until the task ends. With `on_step`, every control step
-    observes the robot (frames rendered if the robot renders) and hands (observation, action) over."""
+    observes the robot (frames rendered if the robot renders) and hands (observation, action) over.
+    `listeners` see every step too (a viewer)."""
     actions = _Actions(on_step)
     start = time.perf_counter()
-    loop.run(robot, ExpertDriver(), hz=control_hz, listeners=[actions])
+    loop.run(robot, ExpertDriver(), hz=control_hz, listeners=[actions, *listeners])
     return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
 
 
@@ -74,14 +76,15 @@ def run_takeover(
     at_s: float,
     on_step: Callable[[Observation, PositionAction], None] | None = None,
     control_hz: float = CONTROL_HZ,
+    listeners: Sequence[loop.Listener] = (),
 ) -> EpisodeResult:
     """The chunk `controller` (a trained policy) drives `robot` for `at_s` seconds, then the scripted expert
     takes over and ends the episode. Only the expert's steps are handed to `on_step` and kept in the
-    result's actions: none when the task ended before the handover."""
+    result's actions: none when the task ended before the handover. `listeners` see every step."""
     takeover = Takeover(ChunkFollower(controller, control_hz), at_s, control_hz)
     actions = _Actions(on_step, recording=lambda: takeover.taken)
     start = time.perf_counter()
-    loop.run(robot, takeover, hz=control_hz, listeners=[actions])
+    loop.run(robot, takeover, hz=control_hz, listeners=[actions, *listeners])
     return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
 
 

@@ -27,10 +27,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
-from panovine.app.arguments import CommandError, image_size_arg, positive_int_arg, positive_number
+from panovine.app.arguments import CommandError, UsageError, image_size_arg, output_arg, positive_int_arg, positive_number, seed_arg
+from panovine.app.rerun_view import add_rerun_arguments, check_rerun_arguments, open_listener, wants_view
 from panovine.app.robots import RobotSpec, build_robot, store_meta
+from panovine.outputs import staged
+from panovine.progress import progress_bar
 from panovine.robot import CAMERA_IMAGE_SIZE, CONTROL_HZ, LEARNING_IMAGE_SIZE
 
 
@@ -40,7 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     view = actions.add_parser("view", help="write the 19 camera views and top/side schematics of an episode to PNG",
                               description="Run the scripted expert and picture one moment of the episode.")
     _scene_arguments(view)
-    view.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    view.add_argument("--seed", type=seed_arg, default=0, help="episode seed (default 0)")
     view.add_argument("--out", type=Path, default=Path("views.png"), help="PNG to write (default views.png)")
     view.add_argument("--at", type=float, default=None, metavar="SECONDS",
                       help="picture this moment of the episode (default: when the task ends); 0 = the start")
@@ -72,6 +74,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                          help="with --takeover: the handover comes at a time drawn per seed in [0, SECONDS) (default 12)")
     _layout_argument(collect)
     _size_argument(collect, LEARNING_IMAGE_SIZE)
+    add_rerun_arguments(collect)
     collect.set_defaults(func=run_collect)
 
     expert = actions.add_parser("expert", help="measure the scripted expert (or open-loop replay) over seeds",
@@ -79,7 +82,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                             "and report success and failure reasons.")
     _scene_arguments(expert)
     _episode_arguments(expert, 20)
-    expert.add_argument("--replay-from", type=int, default=None, metavar="SEED",
+    expert.add_argument("--replay-from", type=seed_arg, default=None, metavar="SEED",
                         help="replay this seed's expert actions open loop instead (that seed itself is skipped)")
     _layout_argument(expert)
     expert.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -95,6 +98,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     render_test.set_defaults(func=run_render_test)
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")  # what OpenCV writes by the file name
+
+
+def write_image(path: Path, rgb: np.ndarray) -> None:
+    """An RGB image to `path` (checked with `output_arg` before the work), complete or not at all."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with staged(path) as partial:
+        if not cv2.imwrite(str(partial), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise CommandError(f"cannot write {path}")
+
+
 def _size_argument(parser: argparse.ArgumentParser, default: tuple[int, int]) -> None:
     parser.add_argument("--size", type=image_size_arg, default=default, metavar="HxW",
                         help=f"view size (default {default[0]}x{default[1]})")
@@ -102,7 +116,7 @@ def _size_argument(parser: argparse.ArgumentParser, default: tuple[int, int]) ->
 
 def _episode_arguments(parser: argparse.ArgumentParser, episodes: int) -> None:
     parser.add_argument("--episodes", type=positive_int_arg, default=episodes, help=f"episodes (default {episodes})")
-    parser.add_argument("--seed-start", type=int, default=0,
+    parser.add_argument("--seed-start", type=seed_arg, default=0,
                         help="seed of the first episode; the others follow it (default 0)")
 
 
@@ -127,7 +141,7 @@ def _picks(args: argparse.Namespace) -> dict[str, str]:
     for item in args.pick:
         name, sep, option = item.partition("=")
         if not sep or not name or not option:
-            raise CommandError(f"--pick expects CHOICE=OPTION, got {item!r}")
+            raise UsageError(f"--pick expects CHOICE=OPTION, got {item!r}")
         picks[name] = option
     return picks
 
@@ -149,6 +163,7 @@ def run_view(args: argparse.Namespace) -> int:
     from panovine.montage import view_grid
     from panovine.sim.schematic import draw_schematics
 
+    output_arg("--out", args.out, suffixes=IMAGE_SUFFIXES, parents=True)
     robot = _robot(args, args.seed, render=True, size=args.size)
     with robot:
         until = robot.spec.time_limit if args.at is None else args.at
@@ -163,9 +178,7 @@ def run_view(args: argparse.Namespace) -> int:
         schematic = draw_schematics(robot.scene, robot.physics, width=half, height=int(half * 0.55))
         pad = np.full((schematic.shape[0], grid.shape[1] - schematic.shape[1], 3), 255, np.uint8)
         picture = np.vstack([grid, np.hstack([schematic, pad])])
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(str(args.out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
-            raise CommandError(f"cannot write {args.out}")
+        write_image(args.out, picture)
         print(f"{args.out}: {robot.spec.name} seed {args.seed} at {robot.now():.1f} s, {robot.task_status()}, "
               f"deployed {robot.physics.length:.2f} m, {int(robot.model.revealed_cameras(robot.physics.length).sum())} "
               f"cameras out, layout {robot.scene.picks}, renderer {robot.render_backend}")
@@ -184,8 +197,9 @@ def run_sheet(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------------------- collect
-def _record_episode(job: tuple) -> tuple[int, str, dict]:
-    """One episode into its own store at `part` (so that parallel workers never share a writer)."""
+def _record_episode(job: tuple, listeners=()) -> tuple[int, str, dict]:
+    """One episode into its own store at `part` (so that parallel workers never share a writer);
+    `listeners` (in-process only) see its steps too."""
     from panovine.episodes import EpisodeWriter
     from panovine.app.rollouts import run_expert, run_takeover
 
@@ -195,10 +209,10 @@ def _record_episode(job: tuple) -> tuple[int, str, dict]:
         with writer.episode(task=robot.spec.name, seed=seed) as episode:
             info = {}
             if args.takeover is None:
-                result = run_expert(robot, on_step=episode.add)
+                result = run_expert(robot, on_step=episode.add, listeners=listeners)
             else:
                 at_s = float(np.random.default_rng([seed, 7]).uniform(0.0, args.takeover_within))
-                result = run_takeover(robot, _takeover_policy(args.takeover), at_s, on_step=episode.add)
+                result = run_takeover(robot, _takeover_policy(args.takeover), at_s, on_step=episode.add, listeners=listeners)
                 info = {"takeover_s": round(at_s, 3), "takeover_policy": str(args.takeover)}
                 if not result.steps:  # the policy ended the episode before the handover: nothing to learn from
                     episode.discard()
@@ -223,9 +237,13 @@ def _takeover_policy(checkpoint: Path):
 
 
 def run_collect(args: argparse.Namespace) -> int:
-    from panovine.episodes import EpisodeStore, EpisodeWriter, StoreError
+    from panovine.episodes import EpisodeStore, EpisodeWriter
 
     seeds = list(range(args.seed_start, args.seed_start + args.episodes))
+    if args.workers > 1 and wants_view(args):
+        raise UsageError("--rerun and --rerun-save show one episode after another: use --workers 1")
+    output_arg("--out", args.out, directory=True, parents=True)
+    check_rerun_arguments(args)
     if args.takeover is not None:
         _takeover_policy(args.takeover)  # a checkpoint that does not load fails here, before any episode
     probe = _robot(args, seeds[0], render=False, size=args.size)
@@ -233,13 +251,15 @@ def run_collect(args: argparse.Namespace) -> int:
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         writer = EpisodeWriter(args.out, meta)
-    except (StoreError, OSError) as err:
-        raise CommandError(str(err)) from None
-    parts = Path(tempfile.mkdtemp(prefix=f".{args.out.name}.", dir=args.out.parent))
+    except OSError as err:
+        raise CommandError(f"{args.out}: {err.strerror or err}") from None
+    # Workers record into stores of their own here (scratch, not an output: removed however it ends).
+    parts = Path(tempfile.mkdtemp(prefix=f".{args.out.name}.", suffix=".parts", dir=args.out.parent))
     jobs = [(args, seed, str(parts / f"seed_{seed}.zarr")) for seed in seeds]
     outcomes = Counter()
+    viewer = open_listener(args, f"sim collect {probe.spec.name}", probe)
     try:
-        with writer, tqdm(total=len(jobs), desc=f"collect {probe.spec.name}", unit="episode") as bar:
+        with writer, progress_bar(total=len(jobs), desc=f"collect {probe.spec.name}", unit="episode") as bar:
             done: dict[int, str] = {}
             next_seed = 0
 
@@ -263,13 +283,15 @@ def run_collect(args: argparse.Namespace) -> int:
 
             if args.workers == 1:
                 for job in jobs:
-                    record(_record_episode(job))
+                    record(_record_episode(job, [viewer] if viewer is not None else []))
             else:
                 with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
                     for result in pool.imap_unordered(_record_episode, jobs):
                         record(result)
     finally:
         shutil.rmtree(parts, ignore_errors=True)
+        if viewer is not None:
+            viewer.close()
     summary = ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items()))
     print(f"{args.out}: recorded {len(seeds)} {probe.spec.name} episode(s) (seeds {seeds[0]}..{seeds[-1]}); {summary}")
     return 0
@@ -291,7 +313,7 @@ def run_expert_command(args: argparse.Namespace) -> int:
             raise CommandError(f"the expert failed seed {args.replay_from} ({source.status.failure}); replay a success")
         actions = source.actions
     results = []
-    for seed in tqdm(seeds, desc="replay" if actions is not None else "expert", unit="episode", disable=args.json):
+    for seed in progress_bar(seeds, desc="replay" if actions is not None else "expert", unit="episode", enabled=not args.json):
         robot = _robot(args, seed, render=False)
         results.append(replay(robot, actions) if actions is not None else run_expert(robot))
     successes = sum(r.status.success for r in results)
@@ -331,7 +353,8 @@ def run_render_test(args: argparse.Namespace) -> int:
     from panovine.sim.render_scene import demo_scene
 
     primitives, tubes, cameras = demo_scene()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for backend in ("gl", "numpy"):
+        output_arg("--out", args.out.with_name(f"{args.out.name}_{backend}.png"), parents=True)
     for backend in ("gl", "numpy"):
         try:
             renderer = make_renderer(*args.size, backend=backend)
@@ -343,7 +366,6 @@ def run_render_test(args: argparse.Namespace) -> int:
             frames = renderer.render(primitives, tubes, cameras)
             elapsed = time.perf_counter() - start
         path = args.out.with_name(f"{args.out.name}_{backend}.png")
-        if not cv2.imwrite(str(path), cv2.cvtColor(view_grid(frames), cv2.COLOR_RGB2BGR)):
-            raise CommandError(f"cannot write {path}")
+        write_image(path, view_grid(frames))
         print(f"{backend}: {elapsed * 1e3:.1f} ms (first frame) -> {path}")
     return 0

@@ -29,13 +29,14 @@ import math
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from panovine.app import loop
-from panovine.app.arguments import CommandError
+from panovine.app.arguments import CommandError, UsageError, output_arg, positive_int_arg, positive_number
 from panovine.app.controllers import ExpertDriver
+from panovine.app.rerun_view import add_rerun_arguments, check_rerun_arguments, open_listener
 from panovine.app.robots import add_robot_arguments, build_robot, check_robot_arguments, load_robot_config, \
     robot_errors, robot_spec, store_meta
+from panovine.progress import progress_print
 from panovine.robot import CONTROL_HZ, Observation, PositionAction, RateAction, Robot
 
 DEFAULT_JOYSTICK = "/dev/input/js0"
@@ -56,21 +57,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
                        help="fullstack/sim: the scripted expert drives instead of a joystick")
     drive.add_argument("--record", type=Path, default=None, metavar="STORE",
                        help="demonstration store (.zarr) to append episodes to")
-    drive.add_argument("--episodes", type=int, default=1,
+    drive.add_argument("--episodes", type=positive_int_arg, default=1,
                        help="with --script: task runs to record, on seeds --seed, --seed+1, ... (default 1)")
-    drive.add_argument("--duration", type=float, default=None, metavar="S",
+    drive.add_argument("--duration", type=positive_number, default=None, metavar="S",
                        help="stop after S seconds of robot time (an unfinished episode is not kept)")
+    add_rerun_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     check_robot_arguments(args)
     if args.script is not None and args.robot == "real":
-        raise CommandError("--script drives a simulated robot: use --robot fullstack or sim")
-    if args.episodes < 1:
-        raise CommandError(f"--episodes must be at least 1, got {args.episodes}")
-    if args.duration is not None and args.duration <= 0:
-        raise CommandError(f"--duration must be positive, got {args.duration:g}")
+        raise UsageError("--script drives a simulated robot: use --robot fullstack or sim")
+    if args.record is not None:  # before the robot comes up: a store is appended to, or made, there
+        output_arg("--record", args.record, directory=True, parents=True)
+    check_rerun_arguments(args)
     config = load_robot_config(args.config)
     recorder = _Recorder(args)
     robot_time = 0.0
@@ -82,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
                 with build_robot(robot_spec(args, config, seed=seed)) as robot:
                     if recorder.writer is None and args.record is not None:
                         recorder.writer = stack.enter_context(_open_store(args.record, store_meta(robot)))
+                    if recorder.viewer is None:
+                        recorder.viewer = open_listener(args, f"teleop {args.robot}", robot)
+                        if recorder.viewer is not None:
+                            stack.callback(recorder.viewer.close)
                     recorder.seed = seed
                     if joystick is None:
                         driver = ExpertDriver()
@@ -92,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
                     remaining = None if args.duration is None else args.duration - robot_time
                     progress = loop.Progress(f"teleop {args.robot}", duration=remaining,
                                              postfix=lambda: _postfix(recorder, joystick, driver))
-                    result = loop.run(robot, driver, duration=remaining, listeners=[recorder, progress],
+                    listeners = [recorder, progress] + ([recorder.viewer] if recorder.viewer is not None else [])
+                    result = loop.run(robot, driver, duration=remaining, listeners=listeners,
                                       realtime=joystick is not None and args.robot == "sim")
                     robot_time += result.duration_s
                 if result.interrupted:  # the robot has stopped (leaving its block); the writer is still open
@@ -126,7 +132,7 @@ def _open_joystick(args: argparse.Namespace, config):
 
     deadzone = DEFAULT_DEADZONE if args.deadzone is None else args.deadzone
     if not 0 <= deadzone < 1:
-        raise CommandError(f"--deadzone must be in [0, 1), got {deadzone:g}")
+        raise UsageError(f"--deadzone must be in [0, 1), got {deadzone:g}")
     try:
         return Joystick(args.joystick, TeleopMapping(config, RobotModel.load(config.robot_model_path), LAYOUTS[args.pad],
                                                      deadzone))
@@ -201,6 +207,7 @@ class _Recorder(loop.Listener):
     def __init__(self, args: argparse.Namespace):
         self.args = args
         self.writer = None
+        self.viewer = None  # a RerunListener with --rerun / --rerun-save
         self.recording = None
         self.seed = args.seed
         self.saved: list[str] = []
@@ -213,7 +220,7 @@ class _Recorder(loop.Listener):
         task = robot.spec.name if hasattr(robot, "spec") else self.args.task
         self.recording = self.writer.episode(task=task, seed=self.seed)
         hint = "" if self.args.script else "; START ends it as a success, BACK as a failure"
-        tqdm.write(f"recording episode {len(self.writer.episodes)} ({task}, seed {self.seed}){hint}")
+        progress_print(f"recording episode {len(self.writer.episodes)} ({task}, seed {self.seed}){hint}")
 
     def on_step(self, robot: Robot, step: loop.Step) -> None:
         if self.recording is None:
@@ -234,7 +241,9 @@ class _Recorder(loop.Listener):
         record = self.recording.finish(success=success, info=info)
         self.recording, self.end_after_this_step = None, None
         self.saved.append("success" if success else "failure")
-        tqdm.write(f"saved episode {len(self.writer.episodes) - 1}: {'success' if success else 'failure'}, "
+        if self.viewer is not None and verdict is None:  # the operator's verdict (the task's is logged anyway)
+            self.viewer.event(f"operator ended the episode: {'success' if success else 'failure'}")
+        progress_print(f"saved episode {len(self.writer.episodes) - 1}: {'success' if success else 'failure'}, "
                    f"{record.length} steps")
 
     def discard(self, why: str) -> None:
@@ -242,7 +251,7 @@ class _Recorder(loop.Listener):
             frames = len(self.recording)
             self.recording.discard()
             self.recording = None
-            tqdm.write(f"{why}: unfinished episode ({frames} steps) not kept")
+            progress_print(f"{why}: unfinished episode ({frames} steps) not kept")
 
     def summary(self, robot_time: float) -> None:
         if self.writer is None:

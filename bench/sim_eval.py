@@ -194,6 +194,10 @@ def main() -> None:
         shutil.rmtree(out)
     results_dir = args.results or (out if args.quick else RESULTS)
     results_dir.mkdir(parents=True, exist_ok=True)
+    from panovine.outputs import check_output
+
+    for name in ("sim_eval.json", "sim_eval.md", "sim_eval.png"):  # written at the end of an hour of work: writable now
+        check_output(results_dir / name)
     demos = {"course": 2, "reach": 2} if args.quick else {"course": args.course_demos, "reach": args.reach_demos}
     seeds, size = (1, 32) if args.quick else (args.seeds, args.image_size)
     if args.quick:
@@ -278,15 +282,15 @@ def main() -> None:
         "tasks": {task: {m.name: cells[(m.name, task)] for m in METHODS if (m.name, task) in cells} for task in TASKS},
     }
     from panovine.outputs import staged
-    from panovine.plots import plot_success_rates
+    from panovine.plots import SuccessCount, plot_success_rates
 
     with staged(results_dir / "sim_eval.json") as partial:
         partial.write_text(json.dumps(report, indent=2) + "\n")
     with staged(results_dir / "sim_eval.md") as partial:
         partial.write_text(table + "\n")
-    rows = {m.label: {task: (cells[(m.name, task)]["successes"], cells[(m.name, task)]["rollouts"])
-                      for task in TASKS if (m.name, task) in cells} for m in METHODS}
-    plot_success_rates(rows, results_dir / "sim_eval.png", title=f"simulated benchmark, {seeds} rollouts per cell, 95% intervals")
+    counts = [SuccessCount(m.label, task, cells[(m.name, task)]["successes"], cells[(m.name, task)]["rollouts"])
+              for task in TASKS for m in METHODS if (m.name, task) in cells]
+    plot_success_rates(counts, results_dir / "sim_eval.png", title=f"simulated benchmark, {seeds} rollouts per cell, 95% intervals")
     print(json.dumps({f"{task}_{name}": c["success_rate"] for task, row in report["tasks"].items() for name, c in row.items()}
                      | {"wall_s": wall, "rollouts_per_cell": seeds}))
 

@@ -45,6 +45,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from panovine import protocol as wire
+from panovine.errors import UserError
 from panovine.host.serial_link import DEFAULT_BAUDRATE, LinkDown, LinkError, RawCallback, ReceivedPacket, SerialLink
 from panovine.robot import NUM_LOCAL_UNITS
 
@@ -58,6 +59,9 @@ class MotorMode(str, enum.Enum):
     BRAKE = "brake"  # outputs shorted: the joint resists motion
     PWM_PULSE = "pwm_pulse"  # signed duty for pulse_ms, then brake (teleop rate control)
     POSITION = "position"  # the local closes the loop on its encoder to target_ticks, duty <= max_duty
+
+
+NEVER_HEARD_US = 0xFFFFFFFF  # a snapshot's age_us of a node the lead has had no data from since it started
 
 
 @dataclass(frozen=True)
@@ -79,7 +83,7 @@ _WIRE_MODE = {
 }
 
 
-class BusError(Exception):
+class BusError(UserError):
     """The lead cannot be used as asked; the message is one line a user can act on."""
 
 

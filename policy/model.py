@@ -38,6 +38,7 @@ from diffusers import DDIMScheduler
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
+from panovine.errors import UserError
 from panovine.robot import ACTION_DIM
 
 from . import relative
@@ -50,7 +51,7 @@ CNN_ENCODER = "cnn"
 _CNN_MEAN_STD = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)  # from scratch: map [0, 1] to [-1, 1]
 
 
-class PolicyError(RuntimeError):
+class PolicyError(UserError, RuntimeError):
     """A problem the user can fix (missing weights, wrong data); one clear line."""
 
 
