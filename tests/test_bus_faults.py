@@ -85,7 +85,7 @@ def cleanup():
             proc.wait(timeout=10)
 
 
-def test_a_frozen_lead_is_shown_stale_and_back_when_it_resumes(tmp_path, cleanup):
+def test_a_frozen_lead_is_shown_stale_and_back_when_it_resumes(tmp_path, cleanup, ctrl_c):
     link = tmp_path / "lead"
     sim = start_sim(link, nodes=4)
     cleanup.append(sim)
