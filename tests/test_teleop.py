@@ -4,17 +4,19 @@ episodes, and the one-line errors. Scenes are the course with a 3 s time limit, 
 
 from __future__ import annotations
 
+import contextlib
 import json
-
 import os
 import shutil
 import signal
+import sys
 import threading
 import time
 
 import numpy as np
 import pytest
 
+from host_bus_support import wait_until
 from panovine.app.cli import main
 from panovine.episodes import EpisodeStore
 from panovine.host.joystick import JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT, XINPUT, JsEvent
@@ -82,27 +84,71 @@ def press(number: int) -> bytes:
     return js(JS_EVENT_BUTTON, number, 1) + js(JS_EVENT_BUTTON, number, 0)
 
 
-class Operator(threading.Thread):
-    """Writes the joystick's events into a FIFO on a schedule of (seconds, bytes or a callable), counted
-    from the moment teleop's store exists (the robot is up and the loop about to start)."""
+class Transcript:
+    """Standard output as teleop writes it, passed on (to capsys) and kept, so an operator can wait for a line."""
 
-    def __init__(self, path, store, script):
+    def __init__(self, stream):
+        self.stream = stream
+        self.text = ""
+        self._grown = threading.Condition()
+
+    def write(self, text: str) -> int:
+        written = self.stream.write(text)
+        with self._grown:
+            self.text += text
+            self._grown.notify_all()
+        return written
+
+    def __getattr__(self, name: str):
+        return getattr(self.stream, name)
+
+    def wait_for(self, line: str, timeout: float) -> None:
+        with self._grown:
+            if not self._grown.wait_for(lambda: line in self.text, timeout):
+                raise AssertionError(f"teleop did not print {line!r} within {timeout:g} s")
+
+
+@contextlib.contextmanager
+def transcribed_stdout():
+    """sys.stdout (capsys's, in a test) through a Transcript while the block runs."""
+    transcript = Transcript(sys.stdout)
+    sys.stdout = transcript
+    try:
+        yield transcript
+    finally:
+        sys.stdout = transcript.stream
+
+
+class Operator(threading.Thread):
+    """Writes the joystick's events into a FIFO, each step of `script` (when, bytes or a callable) once its
+    `when` has come: None, teleop's store exists (the robot is up and the loop about to start); a str,
+    teleop has printed it; a number, that many seconds after the step before. A step that never comes is
+    kept in `error` (teleop then runs to its --duration) and ends the script."""
+
+    def __init__(self, path, store, script, transcript=None):
         super().__init__(daemon=True)
-        self.path, self.store, self.script = path, store, script
+        self.path, self.store, self.script, self.transcript = path, store, script, transcript
+        self.error: AssertionError | None = None
+        self.hang_up = threading.Event()  # the device stays open till then: a closed one reads as unplugged
 
     def run(self) -> None:
         fd = os.open(self.path, os.O_WRONLY)  # waits for teleop to open the "device"
         try:
             os.write(fd, js(JS_EVENT_AXIS, XINPUT.left_y, 0, init=True) + js(JS_EVENT_BUTTON, XINPUT.start, 0, init=True))
-            deadline = time.monotonic() + 60
-            while not (self.store / "zarr.json").exists() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            start = time.monotonic()
-            for at, what in self.script:
-                time.sleep(max(0.0, start + at - time.monotonic()))
+            previous = time.monotonic()
+            for when, what in self.script:
+                if when is None:
+                    wait_until(lambda: (self.store / "zarr.json").exists(), 60, "teleop's store")
+                elif isinstance(when, str):
+                    self.transcript.wait_for(when, 60)
+                else:
+                    time.sleep(max(0.0, previous + when - time.monotonic()))
+                previous = time.monotonic()
                 what() if callable(what) else os.write(fd, what)
-            time.sleep(30)  # keep the device open: a closed one reads as unplugged
+        except AssertionError as err:
+            self.error = err
         finally:
+            self.hang_up.wait(60)
             os.close(fd)
 
 
@@ -111,10 +157,12 @@ def test_joystick_recording_records_the_integrated_setpoint(capsys, tmp_path):
     os.mkfifo(fifo)
     grow = js(JS_EVENT_AXIS, XINPUT.left_y, -32767)
     store_path = tmp_path / "joystick.zarr"
-    Operator(fifo, store_path, [(0.3, press(XINPUT.start) + grow), (1.5, press(XINPUT.start))]).start()
+    operator = Operator(fifo, store_path, [(None, press(XINPUT.start) + grow), (1.2, press(XINPUT.start))])
+    operator.start()
     code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo), "--size", "16x16",
                             "--record", str(store_path), "--duration", "2.5")
-    assert code == 0, err
+    operator.hang_up.set()
+    assert operator.error is None and code == 0, err
     store = EpisodeStore(store_path)
     (episode,) = store.episodes
     assert episode.success and episode.info == {"robot": "sim"}
@@ -131,16 +179,22 @@ def test_joystick_recording_records_the_integrated_setpoint(capsys, tmp_path):
     assert "recording episode 0 (course, seed 0); START ends it as a success, BACK as a failure" in out
 
 
-def test_ctrl_c_keeps_finished_episodes_only(capsys, tmp_path):
+def test_ctrl_c_keeps_finished_episodes_only(capsys, tmp_path, ctrl_c):
     fifo = tmp_path / "js0"
     os.mkfifo(fifo)
     interrupt = lambda: os.kill(os.getpid(), signal.SIGINT)  # noqa: E731  (what Ctrl-C sends)
     store_path = tmp_path / "interrupted.zarr"
-    Operator(fifo, store_path, [(0.3, press(XINPUT.start)), (0.8, press(XINPUT.back)),  # one failure, kept
-                                (1.0, press(XINPUT.start)), (1.6, interrupt)]).start()  # one cut short, dropped
-    code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo), "--size", "16x16",
-                            "--record", str(store_path), "--duration", "20")
-    assert code == 130
+    with transcribed_stdout() as transcript:
+        # Each press once teleop shows the one before has taken effect, however late a loaded machine runs it.
+        operator = Operator(fifo, store_path, [(None, press(XINPUT.start)),
+                                               ("recording episode 0", press(XINPUT.back)),  # one failure, kept
+                                               ("saved episode 0: failure", press(XINPUT.start)),
+                                               ("recording episode 1", interrupt)], transcript)  # one cut short, dropped
+        operator.start()
+        code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo), "--size", "16x16",
+                                "--record", str(store_path), "--duration", "20")
+    operator.hang_up.set()
+    assert operator.error is None and code == 130, (operator.error, out, err)
     assert "interrupted: unfinished episode" in out and "not kept" in out
     store = EpisodeStore(store_path)
     assert [e.success for e in store.episodes] == [False]
