@@ -186,13 +186,12 @@ def test_ctrl_c_keeps_finished_episodes_only(capsys, tmp_path, ctrl_c):
     store_path = tmp_path / "interrupted.zarr"
     with transcribed_stdout() as transcript:
         # Each press once teleop shows the one before has taken effect, however late a loaded machine runs it.
-        operator = Operator(fifo, store_path, [(None, press(XINPUT.start)),
-                                               ("recording episode 0", press(XINPUT.back)),  # one failure, kept
-                                               ("saved episode 0: failure", press(XINPUT.start)),
-                                               ("recording episode 1", interrupt)], transcript)  # one cut short, dropped
+        script = [(None, press(XINPUT.start)), ("recording episode 0", press(XINPUT.back)),  # one failure, kept
+                  ("saved episode 0: failure", press(XINPUT.start)), ("recording episode 1", interrupt)]  # one dropped
+        operator = Operator(fifo, store_path, script, transcript)
         operator.start()
-        code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo), "--size", "16x16",
-                                "--record", str(store_path), "--duration", "20")
+        code, out, err = teleop(capsys, "--robot", "sim", "--task", "course", "--joystick", str(fifo),
+                                "--size", "16x16", "--record", str(store_path), "--duration", "20")
     operator.hang_up.set()
     assert operator.error is None and code == 130, (operator.error, out, err)
     assert "interrupted: unfinished episode" in out and "not kept" in out
