@@ -17,6 +17,10 @@ Methods:
   placement/side loss, the latest proprioception only);
 - ours, every frame black: the same checkpoint, blind. A policy that sees must fall well below ours;
 - ours, held-out object (reach): the object no demonstration showed;
+- ours + expert takeover (reach): correction data. Ours drives a fresh set of demonstration seeds and the
+  scripted expert takes over at a time drawn per seed (`panovine sim collect --takeover`); the same
+  training runs again on the demonstrations plus these recoveries (one DAgger-style round). It is shown
+  blind as well;
 - no rebalancing (course) and single camera (reach): the paper's ablations of ours;
 - replay: the first demonstration's actions, open loop (the paper's trajectory-replay baseline);
 - privileged: the same model and training, given the scene vector (choices, offsets, object positions)
@@ -47,6 +51,8 @@ from pathlib import Path
 
 TASKS = ("course", "reach")
 SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
+TAKEOVER_SEED_BASE = 500  # the seeds of expert-takeover episodes: neither demonstrations nor evaluation
+TAKEOVER_WITHIN_S = 10.0  # handovers spread over the first 10 s: where reach's policy turns (expert episodes ~12 s)
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 RESULTS = Path(__file__).parent / "results"
 
@@ -60,16 +66,22 @@ class Method:
     uses: str | None = None  # the method whose checkpoint this one evaluates
     eval_flags: tuple[str, ...] = ()
     cost: int = 0  # relative training time, to start the longest chains first
+    corrects: str | None = None  # trained on the demonstrations plus the expert taking over from this method's policy
 
 
 # Ours: what the levers measured in policy/README give together.
-OURS = ("model.proprio_history=1", "model.aux_loss_weight=1.0", "data.decisive_weight=10")
+OURS = ("model.proprio_history=1", "model.image_history=1", "model.aux_loss_weight=1.0", "data.decisive_weight=10",
+        "augment.shift=0.0625")
 BLIND = ("data.cameras=[]", "model.aux_loss_weight=0", "data.decisive_weight=1")
 METHODS = (
     Method("expert", "expert (scripted)"),
     Method("ours", "ours", train=(), cost=5),
     Method("ours_black_frames", "ours, every frame black", uses="ours", eval_flags=("--black-frames",)),
     Method("ours_held_out_object", "ours, held-out object", tasks=("reach",), uses="ours", eval_flags=("--pick", "target_kind=panel")),
+    # The course expert follows a plan from the start; only reach's tracking expert can take over anywhere.
+    Method("takeover", "ours + expert takeover (DAgger-style)", tasks=("reach",), train=(), corrects="ours", cost=5),
+    Method("takeover_black_frames", "ours + expert takeover, every frame black", tasks=("reach",), uses="takeover",
+           eval_flags=("--black-frames",)),
     Method("no_rebalancing", "no rebalancing", tasks=("course",), train=("data.rebalance_ratio=null", "data.decisive_weight=1"), cost=5),
     Method("single_camera", "single camera", tasks=("reach",), train=("data.cameras=[0]",), cost=2),
     Method("replay", "trajectory replay"),
@@ -96,12 +108,15 @@ class Job:
     log: Path
     output: Path  # exists once the job has finished
     seconds: float = field(default=0.0)
+    writes: Path | None = None  # written under this name (removed first) and renamed to `output` when done
 
 
 def run_logged(job: Job, in_process: bool) -> None:
     """Run `panovine ARGS` with its output in the job's log: in this process or as a subprocess (one
     torch thread); a failure stops the bench with the log's tail."""
     job.log.parent.mkdir(parents=True, exist_ok=True)
+    if job.writes is not None:
+        shutil.rmtree(job.writes, ignore_errors=True)  # what an interrupted bench left
     started = time.perf_counter()
     with job.log.open("w") as f:
         if in_process:
@@ -116,6 +131,8 @@ def run_logged(job: Job, in_process: bool) -> None:
     if code != 0:
         tail = "".join(job.log.read_text().splitlines(keepends=True)[-15:])
         raise SystemExit(f"failed ({code}): panovine {' '.join(job.args)}\n{tail}")
+    if job.writes is not None:
+        job.writes.rename(job.output)
 
 
 def run_chains(chains: list[list[Job]], parallel: int, label: str) -> None:
@@ -171,9 +188,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/sim_eval", help="working directory (default out/sim_eval)")
     parser.add_argument("--course-demos", type=int, default=40, help="expert demonstrations of course (default 40)")
-    parser.add_argument("--reach-demos", type=int, default=60, help="expert demonstrations of reach (default 60)")
+    parser.add_argument("--reach-demos", type=int, default=180, help="expert demonstrations of reach (default 180)")
     parser.add_argument("--seeds", type=int, default=20, help="evaluation rollouts per method and task (default 20)")
-    parser.add_argument("--train-steps", type=int, default=1500, help="optimiser steps per model (default 1500)")
+    parser.add_argument("--train-steps", type=int, default=4000, help="optimiser steps per model (default 4000)")
     parser.add_argument("--image-size", type=int, default=64, help="recorded view size (default 64)")
     parser.add_argument("--jobs", type=int, default=None, help="subprocesses at a time (default 2, one per core; --quick: 1, in this process)")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 2-s scenes, 2 demos, 1 seed, all in this process")
@@ -211,14 +228,11 @@ def main() -> None:
     # 1. demonstrations, one task after the other, each spread over the workers
     stores = {task: out / f"{task}.zarr" for task in TASKS}
     for task in TASKS:
-        if stores[task].exists():
-            continue
         partial = stores[task].with_name(stores[task].name + ".partial")  # renamed once complete
-        shutil.rmtree(partial, ignore_errors=True)
         collect = Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial),
-                       "--size", f"{size}x{size}", "--workers", str(args.jobs)], out / "logs" / f"collect_{task}.log", stores[task])
+                       "--size", f"{size}x{size}", "--workers", str(args.jobs)], out / "logs" / f"collect_{task}.log", stores[task],
+                      writes=partial)
         run_chains([[collect]], 1, f"collect {task}")
-        partial.rename(stores[task])
     collect_s = time.perf_counter() - started
 
     # 2.-3. train each method, then evaluate it (and the rows that use its checkpoint) on the same seeds
@@ -226,25 +240,42 @@ def main() -> None:
     result = {(m.name, task): out / "results" / f"{m.name}_{task}.json" for m in METHODS for task in m.tasks}
     run_dir = {(m.name, task): out / "runs" / f"{m.name}_{task}" for m in METHODS for task in m.tasks if m.train is not None}
     chains = []
+
+    def training_and_rows(method: Method, task: str, store: Path) -> list[Job]:
+        """Train `method` on `store`, then evaluate it and the rows that use its checkpoint."""
+        jobs = []
+        if method.train is not None:
+            run = run_dir[(method.name, task)]
+            if not (run / "latest" / "config.json").is_file():
+                shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
+            overrides = [*OURS, f"data.aux_choice={AUX_CHOICE[task]}", *method.train, *(QUICK_MODEL if args.quick else ())]
+            if not args.quick:
+                overrides.append(f"train.epochs={epochs_for(store, overrides, args.train_steps)}")
+            train = ["train", "--preset", "sim-cnn", "--data", str(store), "--out", str(run), "--threads", "1", "--no-progress"]
+            for override in overrides:
+                train += ["--set", override]
+            jobs.append(Job(train, out / "logs" / f"train_{method.name}_{task}.log", run / "latest" / "config.json"))
+        for row in [method, *(m for m in METHODS if m.uses == method.name and task in m.tasks)]:
+            jobs.append(evaluation(row, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick))
+        return jobs
+
     for method in sorted(METHODS, key=lambda m: m.cost, reverse=True):
         for task in method.tasks:
-            if method.uses is not None:
-                continue  # evaluated in the chain of the method it uses
-            chain = []
-            if method.train is not None:
-                run = run_dir[(method.name, task)]
-                if not (run / "latest" / "config.json").is_file():
-                    shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
-                overrides = [*OURS, f"data.aux_choice={AUX_CHOICE[task]}", *method.train, *(QUICK_MODEL if args.quick else ())]
-                if not args.quick:
-                    overrides.append(f"train.epochs={epochs_for(stores[task], overrides, args.train_steps)}")
-                train = ["train", "--preset", "sim-cnn", "--data", str(stores[task]), "--out", str(run), "--threads", "1", "--no-progress"]
-                for override in overrides:
-                    train += ["--set", override]
-                chain.append(Job(train, out / "logs" / f"train_{method.name}_{task}.log", run / "latest" / "config.json"))
-            evaluated = [method, *(m for m in METHODS if m.uses == method.name and task in m.tasks)]
-            for row in evaluated:
-                chain.append(evaluation(row, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick))
+            if method.uses is not None or method.corrects is not None:
+                continue  # in the chain of the method it uses or corrects
+            chain = training_and_rows(method, task, stores[task])
+            for corrector in (m for m in METHODS if m.corrects == method.name and task in m.tasks):
+                recoveries = out / f"{task}_{corrector.name}_recoveries.zarr"
+                aggregate = out / f"{task}_{corrector.name}.zarr"
+                partial = recoveries.with_name(recoveries.name + ".partial")
+                chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]),
+                                  "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}",
+                                  "--takeover", str(run_dir[(method.name, task)] / "latest"), "--out", str(partial),
+                                  "--takeover-within", str(1.0 if args.quick else TAKEOVER_WITHIN_S)],
+                                 out / "logs" / f"collect_{corrector.name}_{task}.log", recoveries, writes=partial))
+                chain.append(Job(["data", "merge", str(aggregate), str(stores[task]), str(recoveries)],
+                                 out / "logs" / f"merge_{corrector.name}_{task}.log", aggregate))
+                chain += training_and_rows(corrector, task, aggregate)
             chains.append(chain)
     train_started = time.perf_counter()
     run_chains(chains, args.jobs, "train and evaluate")

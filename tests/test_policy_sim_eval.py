@@ -8,10 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+from panovine.episodes import EpisodeStore
+
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "sim_eval.py"
 ROWS = {
     "course": {"expert", "ours", "ours_black_frames", "no_rebalancing", "replay", "privileged", "proprio_only"},
-    "reach": {"expert", "ours", "ours_black_frames", "ours_held_out_object", "single_camera", "replay", "privileged", "proprio_only"},
+    "reach": {"expert", "ours", "ours_black_frames", "ours_held_out_object", "takeover", "takeover_black_frames", "single_camera",
+              "replay", "privileged", "proprio_only"},
 }
 
 
@@ -26,7 +29,7 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         for row in rows:
             assert 0.0 <= figures[f"{task}_{row}"] <= 1.0
     table = [line for line in lines if line.startswith("|")]
-    assert table[0] == "| method | course | reach |" and len(table) == 2 + 9
+    assert table[0] == "| method | course | reach |" and len(table) == 2 + 11
 
     report = json.loads((out / "sim_eval.json").read_text())
     assert report["quick"] is True and report["evaluation_seeds"] == "1000-1000"
@@ -50,3 +53,13 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         assert privileged["cameras"] == [] and privileged["config"]["data"]["privileged"] is True and privileged["privileged_dim"] > 0
         ours = json.loads((out / "runs" / f"ours_{task}" / "latest" / "config.json").read_text())
         assert len(ours["cameras"]) == 19 and ours["config"]["data"]["privileged"] is False and ours["privileged_dim"] == 0
+
+    # one DAgger-style round: ours drove, the expert took over, and the same training ran on demos + recoveries
+    demos = EpisodeStore(out / "reach.zarr").episodes
+    recoveries = EpisodeStore(out / "reach_takeover_recoveries.zarr").episodes
+    assert recoveries and all(e.info["takeover_policy"] == str(out / "runs" / "ours_reach" / "latest") for e in recoveries)
+    assert all(0.0 <= e.info["takeover_s"] < 1.0 for e in recoveries) and min(e.seed for e in recoveries) >= 500
+    aggregate = EpisodeStore(out / "reach_takeover.zarr").episodes
+    assert [e.seed for e in aggregate] == [e.seed for e in demos] + [e.seed for e in recoveries]
+    takeover = json.loads((out / "runs" / "takeover_reach" / "latest" / "config.json").read_text())
+    assert takeover["config"]["data"]["store"] == str(out / "reach_takeover.zarr")
