@@ -293,7 +293,8 @@ def run_collect(args: argparse.Namespace) -> int:
         if viewer is not None:
             viewer.close()
     summary = ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items()))
-    print(f"{args.out}: recorded {len(seeds)} {probe.spec.name} episode(s) (seeds {seeds[0]}..{seeds[-1]}); {summary}")
+    recorded = len(seeds) - outcomes["ended_before_takeover"]
+    print(f"{args.out}: recorded {recorded} {probe.spec.name} episode(s) (seeds {seeds[0]}..{seeds[-1]}); {summary}")
     return 0
 
 

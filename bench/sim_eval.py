@@ -109,6 +109,7 @@ class Job:
     output: Path  # exists once the job has finished
     seconds: float = field(default=0.0)
     writes: Path | None = None  # written under this name (removed first) and renamed to `output` when done
+    starts_from: Path | None = None  # copied to `writes` first: the job appends to it
 
 
 def run_logged(job: Job, in_process: bool) -> None:
@@ -117,6 +118,8 @@ def run_logged(job: Job, in_process: bool) -> None:
     job.log.parent.mkdir(parents=True, exist_ok=True)
     if job.writes is not None:
         shutil.rmtree(job.writes, ignore_errors=True)  # what an interrupted bench left
+        if job.starts_from is not None:
+            shutil.copytree(job.starts_from, job.writes)
     started = time.perf_counter()
     with job.log.open("w") as f:
         if in_process:
@@ -265,16 +268,15 @@ def main() -> None:
                 continue  # in the chain of the method it uses or corrects
             chain = training_and_rows(method, task, stores[task])
             for corrector in (m for m in METHODS if m.corrects == method.name and task in m.tasks):
-                recoveries = out / f"{task}_{corrector.name}_recoveries.zarr"
+                # The demonstrations plus the expert's recoveries: collect appends to a copy of the demo store.
                 aggregate = out / f"{task}_{corrector.name}.zarr"
-                partial = recoveries.with_name(recoveries.name + ".partial")
+                partial = aggregate.with_name(aggregate.name + ".partial")
                 chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]),
                                   "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}",
                                   "--takeover", str(run_dir[(method.name, task)] / "latest"), "--out", str(partial),
                                   "--takeover-within", str(1.0 if args.quick else TAKEOVER_WITHIN_S)],
-                                 out / "logs" / f"collect_{corrector.name}_{task}.log", recoveries, writes=partial))
-                chain.append(Job(["data", "merge", str(aggregate), str(stores[task]), str(recoveries)],
-                                 out / "logs" / f"merge_{corrector.name}_{task}.log", aggregate))
+                                 out / "logs" / f"collect_{corrector.name}_{task}.log", aggregate, writes=partial,
+                                 starts_from=stores[task]))
                 chain += training_and_rows(corrector, task, aggregate)
             chains.append(chain)
     train_started = time.perf_counter()

@@ -56,10 +56,10 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
 
     # one DAgger-style round: ours drove, the expert took over, and the same training ran on demos + recoveries
     demos = EpisodeStore(out / "reach.zarr").episodes
-    recoveries = EpisodeStore(out / "reach_takeover_recoveries.zarr").episodes
-    assert recoveries and all(e.info["takeover_policy"] == str(out / "runs" / "ours_reach" / "latest") for e in recoveries)
-    assert all(0.0 <= e.info["takeover_s"] < 1.0 for e in recoveries) and min(e.seed for e in recoveries) >= 500
     aggregate = EpisodeStore(out / "reach_takeover.zarr").episodes
-    assert [e.seed for e in aggregate] == [e.seed for e in demos] + [e.seed for e in recoveries]
+    assert [e.seed for e in aggregate[: len(demos)]] == [e.seed for e in demos]
+    recoveries = aggregate[len(demos) :]
+    assert recoveries and all(e.info["takeover_policy"] == str(out / "runs" / "ours_reach" / "latest") for e in recoveries)
+    assert all(0.0 <= e.info["takeover_s"] < 1.0 and e.seed >= 500 for e in recoveries)
     takeover = json.loads((out / "runs" / "takeover_reach" / "latest" / "config.json").read_text())
     assert takeover["config"]["data"]["store"] == str(out / "reach_takeover.zarr")

@@ -75,6 +75,7 @@ def test_collect_with_takeover_appends_the_expert_parts_as_demonstrations(checkp
             "--takeover", str(checkpoint), "--takeover-within", "3", "--out", str(out)]
     assert main(args) == 0
     episodes = EpisodeStore(out).episodes
+    assert f"recorded {len(episodes)} reach episode(s)" in capsys.readouterr().out
     assert [e.seed for e in episodes] == [40, 41]
     for e in episodes:
         assert 0.0 <= e.info["takeover_s"] < 3.0 and e.info["takeover_policy"] == str(checkpoint)
@@ -90,3 +91,13 @@ def test_collect_refuses_a_takeover_checkpoint_that_does_not_load(tmp_path, caps
     assert code in (1, 2)
     assert str(bad) in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_collect_keeps_no_episode_for_a_handover_that_never_came(checkpoint, tmp_path, capsys):
+    scene = write_scene_with_time_limit("reach", 1.5, tmp_path)  # handovers at 0.47 s and 2.65 s for seeds 40, 41
+    out = tmp_path / "corrections.zarr"
+    args = ["sim", "collect", "--task", str(scene), "--episodes", "2", "--seed-start", "40", "--size", "16x16",
+            "--takeover", str(checkpoint), "--takeover-within", "3", "--out", str(out)]
+    assert main(args) == 0
+    assert "recorded 1 reach episode(s)" in capsys.readouterr().out
+    assert [(e.seed, e.info["takeover_s"]) for e in EpisodeStore(out).episodes] == [(40, pytest.approx(0.47, abs=0.01))]
