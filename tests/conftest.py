@@ -6,6 +6,10 @@ import signal
 
 import pytest
 
+# torch (triton) and torchvision must load before the simulator's renderer makes its EGL context: the
+# other order segfaults with llvmpipe. Loading them here makes any selection and order of tests safe.
+import panovine.policy.training  # noqa: F401
+
 
 @pytest.fixture
 def ctrl_c():

@@ -26,7 +26,7 @@ def test_both_task_scenes_load_and_their_expert_plans_parse():
         plan = read_plan(scene, ("yaw", "pitch") * 3)
         # every step of the file's plan, in order and of its kind
         kinds = [next(iter(step)) for step in raw["expert"]["steps"]]
-        assert [{"GrowUntil": "grow_until", "Aim": "aim", "Bend": "bend"}[type(s).__name__] for s in plan] == kinds
+        assert [{"GrowUntil": "grow_until", "Aim": "aim", "Bend": "bend", "Track": "track"}[type(s).__name__] for s in plan] == kinds
         assert spec.time_limit == raw["time_limit"] > 0
         assert [f.reason for f in spec.failures] == [f["reason"] for f in raw["failures"]]
         # every element the file lists is drawn (unless only drawn under another option) with its name
