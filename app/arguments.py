@@ -117,6 +117,14 @@ def check_device(name: str, flag: str = "--device") -> str:
     return name
 
 
+def pick_arg(text: str) -> tuple[str, str]:
+    """argparse type of `--pick CHOICE=OPTION` (a scene option forced); `dict(args.pick)` collects them."""
+    name, sep, option = text.partition("=")
+    if not (sep and name and option):
+        raise argparse.ArgumentTypeError(f"expects CHOICE=OPTION, got {text!r}")
+    return name, option
+
+
 def image_size_arg(text: str) -> tuple[int, int]:
     """argparse type for camera frame sizes written HEIGHTxWIDTH (96x96, 240x320)."""
     try:

@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from panovine.app.arguments import UsageError, check_device, note, output_arg, positive_int_arg, seed_arg
+from panovine.app.arguments import UsageError, check_device, note, output_arg, pick_arg, positive_int_arg, seed_arg
 from panovine.app.rerun_view import RerunListener, add_rerun_arguments, check_rerun_arguments, open_view
 from panovine.outputs import staged
 
@@ -46,7 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--execute-steps", type=positive_int_arg, default=4, help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default 4)")
     parser.add_argument("--black-frames", action="store_true", help="diagnosis: blank every view before the policy sees it (a policy that scores the same has not learned to see)")
     parser.add_argument("--seen-only", action="store_true", help="draw only scene options the demonstrations saw (default: held-out options too, e.g. the unseen object)")
-    parser.add_argument("--pick", action="append", default=[], metavar="CHOICE=OPTION", help="force a layout option in every rollout, e.g. --pick target_kind=panel (repeatable)")
+    parser.add_argument("--pick", action="append", default=[], type=pick_arg, metavar="CHOICE=OPTION", help="force a layout option in every rollout, e.g. --pick target_kind=panel (repeatable)")
     parser.add_argument("--cycle-layouts", action="store_true", help="seed S takes layout number S of the scene's cycle through its options (balanced rollouts)")
     parser.add_argument("--no-ema", action="store_true", help="use the raw trained weights instead of the EMA average")
     parser.add_argument("--device", default="cpu", help="torch device for the policy (default cpu)")
@@ -78,7 +78,9 @@ def build_controller(args: argparse.Namespace):
     runner = PolicyRunner.from_checkpoint(args.checkpoint, device=args.device, use_ema=not args.no_ema, seed=args.seed)
     note(weights_note(Path(args.checkpoint), not args.no_ema))
     controller = PolicyController(runner, args.execute_steps, black_frames=args.black_frames)
-    method = Path(args.checkpoint).resolve().parent.name + ("_black_frames" if args.black_frames else "")
+    checkpoint = Path(args.checkpoint).resolve()
+    run = checkpoint.parent if checkpoint.name == "latest" else checkpoint  # RUN/latest is named after RUN
+    method = run.name + ("_black_frames" if args.black_frames else "")
     return controller, method, runner.info.image_size, runner.info.control_hz
 
 
@@ -106,12 +108,6 @@ def run(args: argparse.Namespace) -> int:
     check_device(args.device)
     check_outputs(args)
     torch.set_num_threads(args.threads)
-    picks = {}
-    for item in args.pick:
-        name, sep, option = item.partition("=")
-        if not sep or not name or not option:
-            raise CommandError(f"--pick expects CHOICE=OPTION, got {item!r}")
-        picks[name] = option
     controller, method, image_size, control_hz = build_controller(args)
     model = RobotModel.load()  # the simulated robot's
     view = open_view(args, f"eval {method} on {args.task}", model.camera_names, model)
@@ -121,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             controller, method, args.task, seeds, image_size, control_hz,
             video_dir=Path(args.video) if args.video else None, render_backend=args.render_backend,
             progress=not args.no_progress, listeners=[viewer] if viewer is not None else [],
-            held_out=not args.seen_only, picks=picks, cycle_layouts=args.cycle_layouts,
+            held_out=not args.seen_only, picks=dict(args.pick), cycle_layouts=args.cycle_layouts,
         )
     finally:
         if viewer is not None:

@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from panovine.app.arguments import CommandError, UsageError, image_size_arg, output_arg, positive_int_arg, positive_number, seed_arg
+from panovine.app.arguments import CommandError, UsageError, image_size_arg, output_arg, pick_arg, positive_int_arg, positive_number, seed_arg
 from panovine.app.rerun_view import add_rerun_arguments, check_rerun_arguments, open_listener, wants_view
 from panovine.app.robots import RobotSpec, build_robot, store_meta
 from panovine.outputs import staged
@@ -129,25 +129,16 @@ def _layout_argument(parser: argparse.ArgumentParser) -> None:
 
 def _scene_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default="course", help="scene name (course, reach) or a scene YAML file (default course)")
-    parser.add_argument("--pick", action="append", default=[], metavar="CHOICE=OPTION",
+    parser.add_argument("--pick", action="append", default=[], type=pick_arg, metavar="CHOICE=OPTION",
                         help="force a layout option, e.g. --pick target_kind=panel (repeatable)")
     parser.add_argument("--held-out", action="store_true",
                         help="also draw options the scene holds out of demonstrations (evaluation)")
     parser.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto", help="renderer (default auto)")
 
 
-def _picks(args: argparse.Namespace) -> dict[str, str]:
-    picks = {}
-    for item in args.pick:
-        name, sep, option = item.partition("=")
-        if not sep or not name or not option:
-            raise UsageError(f"--pick expects CHOICE=OPTION, got {item!r}")
-        picks[name] = option
-    return picks
-
 
 def _robot(args: argparse.Namespace, seed: int, render: bool, size=LEARNING_IMAGE_SIZE):
-    picks = _picks(args)
+    picks = dict(args.pick)
     if getattr(args, "layouts", "draw") == "cycle":
         from panovine.sim.scenes import SceneSpec, cycled_picks
 

@@ -84,7 +84,7 @@ def test_replay_baseline_command(capsys):
     "args, status, message",
     [
         (["sim", "view", "--task", "maze"], 1, "no scene named 'maze'"),
-        (["sim", "view", "--task", "reach", "--pick", "target_kind"], 2, "--pick expects CHOICE=OPTION"),
+        (["sim", "view", "--task", "reach", "--pick", "target_kind"], 2, "--pick: expects CHOICE=OPTION"),
         (["sim", "view", "--task", "reach", "--pick", "target_kind=cube"], 1, "no option 'cube'"),
     ],
 )
