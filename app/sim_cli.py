@@ -1,11 +1,14 @@
 """`panovine sim`: the simulated robot from the command line.
 
     panovine sim view --task course --seed 3 --out views.png [--at 40] [--size 240x320]
+    panovine sim sheet --task reach --pick placement=left_far --out sheet.png [--rows 8]
     panovine sim collect --task course --episodes 40 --out data/course.zarr [--workers 2]
     panovine sim expert --task reach --episodes 20 [--replay-from 0] [--json]
 
 `view` runs the scripted expert (to the end of the episode, or to `--at` seconds) and writes the 19
 camera views as a labelled grid above a top and a side schematic of the body in the scene.
+`sheet` writes a contact sheet: every view at evenly spaced moments of an expert episode, the views that
+see the target framed green.
 `collect` records expert demonstrations at 15 Hz into a demonstration store (appending if it exists);
 with `--takeover CHECKPOINT` a trained policy drives each episode first and the expert takes over at a
 time drawn per seed, so the store gains demonstrations of recovering from where the policy goes wrong.
@@ -179,10 +182,9 @@ def run_view(args: argparse.Namespace) -> int:
 def run_sheet(args: argparse.Namespace) -> int:
     from panovine.sim.contact_sheet import contact_sheet
 
+    output_arg("--out", args.out, suffixes=IMAGE_SUFFIXES, parents=True)
     picture = contact_sheet(lambda render: _robot(args, args.seed, render=render, size=args.size), args.rows, args.role)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(args.out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR)):
-        raise CommandError(f"cannot write {args.out}")
+    write_image(args.out, picture)
     print(f"{args.out}: {args.rows} moments of {args.task} seed {args.seed}")
     return 0
 

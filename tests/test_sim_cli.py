@@ -94,3 +94,9 @@ def test_user_errors_are_one_line(args, status, message, tmp_path):
     assert result.returncode == status
     assert message in result.stderr and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_sim_sheet_checks_its_output_before_the_episode(tmp_path, capsys):
+    out = tmp_path / "sheet.txt"
+    assert main(["sim", "sheet", "--task", "reach", "--out", str(out)]) == 2
+    assert "--out" in capsys.readouterr().err and not out.exists()
