@@ -52,6 +52,10 @@ from pathlib import Path
 TASKS = ("course", "reach")
 SEED_BASE = 1000  # evaluation seeds; demonstrations use 0..N-1
 TAKEOVER_SEED_BASE = 500  # the seeds of expert-takeover episodes: neither demonstrations nor evaluation
+# Runs stop at --train-steps with the cosine LR schedule laid over this many epochs, i.e. still near its
+# peak: how policy/README's ladder was measured. (No pass over a store before it exists: the takeover
+# row's store is collected in its chain.)
+SCHEDULE_EPOCHS = 100
 TAKEOVER_WITHIN_S = 10.0  # handovers spread over the first 10 s: where reach's policy turns (expert episodes ~12 s)
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 RESULTS = Path(__file__).parent / "results"
@@ -159,16 +163,6 @@ def run_chains(chains: list[list[Job]], parallel: int, label: str) -> None:
             future.result()
 
 
-def epochs_for(store: Path, overrides: list[str], steps: int) -> int:
-    """Epochs of `store`'s training windows closest to `steps` optimiser steps."""
-    from panovine.policy.config import load_config
-    from panovine.policy.dataset import load_policy_data
-
-    config = load_config("sim-cnn", [*overrides, f"data.store={store}"])
-    per_epoch = max(1, len(load_policy_data(config).train) // config.train.batch_size)
-    return max(1, round(steps / per_epoch))
-
-
 def git_commit() -> str | None:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
@@ -253,7 +247,7 @@ def main() -> None:
                 shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
             overrides = [*OURS, f"data.aux_choice={AUX_CHOICE[task]}", *method.train, *(QUICK_MODEL if args.quick else ())]
             if not args.quick:
-                overrides.append(f"train.epochs={epochs_for(store, overrides, args.train_steps)}")
+                overrides += [f"train.max_steps={args.train_steps}", f"train.epochs={SCHEDULE_EPOCHS}"]
             train = ["train", "--preset", "sim-cnn", "--data", str(store), "--out", str(run), "--threads", "1", "--no-progress"]
             for override in overrides:
                 train += ["--set", override]
