@@ -56,7 +56,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                description="Run the scripted expert and write what every camera sees at ROWS evenly spaced "
                                            "moments, one row each; views with an object of --role in sight are framed green.")
     _scene_arguments(sheet)
-    sheet.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    sheet.add_argument("--seed", type=seed_arg, default=0, help="episode seed (default 0)")
     sheet.add_argument("--rows", type=positive_int_arg, default=8, help="moments from the start to the end (default 8)")
     sheet.add_argument("--role", default="target", help="objects whose visibility is marked (default target)")
     sheet.add_argument("--out", type=Path, default=Path("sheet.png"), help="PNG to write (default sheet.png)")
@@ -209,12 +209,15 @@ def _record_episode(job: tuple, listeners=()) -> tuple[int, str, dict]:
                 info = {"takeover_s": round(at_s, 3), "takeover_policy": str(args.takeover)}
                 if not result.steps:  # the policy ended the episode before the handover: nothing to learn from
                     episode.discard()
-                    return seed, None, {"success": None, "failure": "ended_before_takeover", "wall": result.wall_seconds}
+                    return seed, None, {"success": None, "failure": NO_HANDOVER, "wall": result.wall_seconds}
             info = {"failure": result.status.failure, "duration_s": round(result.status.t, 3),
                     "layout": result.picks, "buckles": result.buckles, "renderer": robot.render_backend,
                     "scene_vector": robot.scene_vector().tolist(), **info}
             episode.finish(success=result.status.success, info=info)
     return seed, part, {"success": result.status.success, "failure": result.status.failure, "wall": result.wall_seconds}
+
+
+NO_HANDOVER = "ended_before_takeover"  # a takeover episode the policy ended first: nothing recorded
 
 
 @functools.lru_cache(maxsize=1)
@@ -286,7 +289,7 @@ def run_collect(args: argparse.Namespace) -> int:
         if viewer is not None:
             viewer.close()
     summary = ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items()))
-    recorded = len(seeds) - outcomes["ended_before_takeover"]
+    recorded = len(seeds) - outcomes[NO_HANDOVER]
     print(f"{args.out}: recorded {recorded} {probe.spec.name} episode(s) (seeds {seeds[0]}..{seeds[-1]}); {summary}")
     return 0
 
@@ -294,10 +297,8 @@ def run_collect(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------- expert
 def run_expert_command(args: argparse.Namespace) -> int:
     from panovine.app.rollouts import replay, run_expert
-    from panovine.outputs import check_output
-
     if args.out is not None:
-        check_output(args.out, suffixes=(".json",))
+        output_arg("--out", args.out, suffixes=(".json",))
 
     seeds = [s for s in range(args.seed_start, args.seed_start + args.episodes) if s != args.replay_from]
     actions = None
