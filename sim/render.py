@@ -166,7 +166,8 @@ def tube_segments(tube: Tube) -> TubeSegments | None:
     Segments shorter than 0.1 mm (coincident nodes, e.g. at the base) are dropped. Runs of segments of
     one colour are merged into chords while the body turns by less than TUBE_MERGE_TURN_DEG along them:
     the physics keeps a node every few cm, but straight stretches need no vertices, and a merged chord
-    strays from the arc by at most length x turn / 8 (4 mm over a metre at 2 degrees)."""
+    strays from the arc by at most length x turn / 8 (4 mm over a metre at 2 degrees; / 4 where the
+    whole turn is one kink halfway along, as on a polyline of few nodes)."""
     lengths = np.linalg.norm(np.diff(tube.points, axis=0), axis=1)
     keep = lengths > 1e-4
     if not keep.any():

@@ -332,7 +332,9 @@ def test_merged_tube_stays_close_to_every_original_node(turn_deg, nodes, length)
     np.testing.assert_allclose(merged.starts[1:], merged.ends[:-1])
     nearest = render._closest_points_on_segments(points, merged.starts, merged.ends)
     deviation = np.linalg.norm(points[:, None] - nearest, axis=2).min(axis=1)
-    bound = length * np.deg2rad(render.TUBE_MERGE_TURN_DEG) / 8 * 1.5 + 1e-9
+    # A chord over a stretch that turns by theta strays by at most stretch x theta / 8 on a smooth arc and
+    # / 4 where the turn is one kink halfway (few nodes: nodes=3, turn_deg=2 is that case).
+    bound = length * np.deg2rad(render.TUBE_MERGE_TURN_DEG) / 4 * 1.01 + 1e-9
     assert deviation.max() <= bound
 
 
