@@ -57,6 +57,7 @@ TAKEOVER_SEED_BASE = 500  # the seeds of expert-takeover episodes: neither demon
 # row's store is collected in its chain.)
 SCHEDULE_EPOCHS = 100
 TAKEOVER_WITHIN_S = 10.0  # handovers spread over the first 10 s: where reach's policy turns (expert episodes ~12 s)
+TAKEOVER_EPISODES = 120  # the round measured in policy/README (114 of 120 recorded)
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 RESULTS = Path(__file__).parent / "results"
 
@@ -111,7 +112,7 @@ class Job:
     args: list[str]
     log: Path
     output: Path  # exists once the job has finished
-    seconds: float = field(default=0.0)
+    seconds: float | None = field(default=None)  # None: not run by this bench (its output was there)
     writes: Path | None = None  # written under this name (removed first) and renamed to `output` when done
     starts_from: Path | None = None  # copied to `writes` first: the job appends to it
 
@@ -142,9 +143,9 @@ def run_logged(job: Job, in_process: bool) -> None:
         job.writes.rename(job.output)
 
 
-def run_chains(chains: list[list[Job]], parallel: int, label: str) -> None:
+def run_chains(chains: list[list[Job]], parallel: int, label: str) -> list[Job]:
     """Each chain's jobs in order, `parallel` chains at a time (the caller orders them longest first);
-    jobs whose output exists are skipped (a rerun continues an interrupted bench)."""
+    jobs whose output exists are skipped (a rerun continues an interrupted bench). Returns every job."""
     todo = [[job for job in chain if not job.output.exists()] for chain in chains]
     todo = [chain for chain in todo if chain]
     print(f"{label}: {sum(map(len, todo))} job(s) in {len(todo)} chain(s), {parallel} at a time", flush=True)
@@ -157,10 +158,11 @@ def run_chains(chains: list[list[Job]], parallel: int, label: str) -> None:
     if parallel == 1:
         for chain in todo:
             run_chain(chain)
-        return
-    with ThreadPoolExecutor(max_workers=parallel) as pool:
-        for future in [pool.submit(run_chain, chain) for chain in todo]:
-            future.result()
+    else:
+        with ThreadPoolExecutor(max_workers=parallel) as pool:
+            for future in [pool.submit(run_chain, chain) for chain in todo]:
+                future.result()
+    return [job for chain in chains for job in chain]
 
 
 def git_commit() -> str | None:
@@ -192,6 +194,8 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=None, help="subprocesses at a time (default 2, one per core; --quick: 1, in this process)")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 2-s scenes, 2 demos, 1 seed, all in this process")
     parser.add_argument("--fresh", action="store_true", help="delete --out first instead of reusing finished jobs")
+    parser.add_argument("--videos", type=Path, default=None, metavar="DIR",
+                        help="at the end, record one success and one failure of every policy row (and replay) as mp4 in DIR")
     parser.add_argument("--results", type=Path, default=None,
                         help=f"where the JSON and the chart go (default {RESULTS}; --quick: inside --out)")
     args = parser.parse_args()
@@ -212,6 +216,8 @@ def main() -> None:
 
     for name in ("sim_eval.json", "sim_eval.md", "sim_eval.png"):  # written at the end of an hour of work: writable now
         check_output(results_dir / name)
+    if args.videos is not None:
+        check_output(args.videos, directory=True, parents=True)
     demos = {"course": 2, "reach": 2} if args.quick else {"course": args.course_demos, "reach": args.reach_demos}
     seeds, size = (1, 32) if args.quick else (args.seeds, args.image_size)
     if args.quick:
@@ -224,12 +230,13 @@ def main() -> None:
 
     # 1. demonstrations, one task after the other, each spread over the workers
     stores = {task: out / f"{task}.zarr" for task in TASKS}
+    jobs = []
     for task in TASKS:
         partial = stores[task].with_name(stores[task].name + ".partial")  # renamed once complete
         collect = Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial),
                        "--size", f"{size}x{size}", "--workers", str(args.jobs)], out / "logs" / f"collect_{task}.log", stores[task],
                       writes=partial)
-        run_chains([[collect]], 1, f"collect {task}")
+        jobs += run_chains([[collect]], 1, f"collect {task}")
     collect_s = time.perf_counter() - started
 
     # 2.-3. train each method, then evaluate it (and the rows that use its checkpoint) on the same seeds
@@ -265,7 +272,7 @@ def main() -> None:
                 # The demonstrations plus the expert's recoveries: collect appends to a copy of the demo store.
                 aggregate = out / f"{task}_{corrector.name}.zarr"
                 partial = aggregate.with_name(aggregate.name + ".partial")
-                chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]),
+                chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(2 if args.quick else TAKEOVER_EPISODES),
                                   "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}",
                                   "--takeover", str(run_dir[(method.name, task)] / "latest"), "--out", str(partial),
                                   "--takeover-within", str(1.0 if args.quick else TAKEOVER_WITHIN_S)],
@@ -274,7 +281,7 @@ def main() -> None:
                 chain += training_and_rows(corrector, task, aggregate)
             chains.append(chain)
     train_started = time.perf_counter()
-    run_chains(chains, args.jobs, "train and evaluate")
+    jobs += run_chains(chains, args.jobs, "train and evaluate")
     train_and_eval_s = time.perf_counter() - train_started
 
     # 4. the table, the JSON, the chart
@@ -299,6 +306,9 @@ def main() -> None:
         "wall_s": wall,
         "collect_s": round(collect_s, 1),
         "train_and_eval_s": round(train_and_eval_s, 1),
+        # Where a rerun reused finished jobs, the wall time is not that of the whole table: each job's own
+        # seconds, or null where this run found its output already there.
+        "jobs": {job.output.relative_to(out).as_posix(): job.seconds for job in jobs},
         "rollouts_per_cell": seeds,
         "evaluation_seeds": seed_range,
         "demonstrations": demos,
@@ -318,6 +328,14 @@ def main() -> None:
     counts = [SuccessCount(m.label, task, cells[(m.name, task)]["successes"], cells[(m.name, task)]["rollouts"])
               for task in TASKS for m in METHODS if (m.name, task) in cells]
     plot_success_rates(counts, results_dir / "sim_eval.png", title=f"simulated benchmark, {seeds} rollouts per cell, 95% intervals")
+    if args.videos is not None:
+        def evaluation_job(method: Method, task: str) -> Job:
+            return evaluation(method, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick)
+
+        videos = video_jobs(result, evaluation_job, out)
+        run_chains([[job] for job, _ in videos], args.jobs, "videos")
+        for job, name in videos:
+            copy_video(job, name, args.videos)
     print(json.dumps({f"{task}_{name}": c["success_rate"] for task, row in report["tasks"].items() for name, c in row.items()}
                      | {"wall_s": wall, "rollouts_per_cell": seeds}))
 
@@ -337,6 +355,37 @@ def evaluation(method: Method, task: str, scene: str, store: Path, run_dir: dict
         return Job(["eval", "--replay", str(store), *(["--replay-episode", "0"] if quick else []), *common], log, output)
     checkpoint = run_dir[(method.uses or method.name, task)] / "latest"
     return Job(["eval", str(checkpoint), *common], log, output)
+
+
+def video_jobs(result: dict, evaluation_job, out: Path) -> list[tuple[Job, str]]:
+    """Rerun the first successful and the first failed seed of every row but the expert's (its episodes
+    are the contact sheets) with a video: the row's evaluation job on one seed. Each with its video's
+    name, TASK_METHOD."""
+    methods = {m.name: m for m in METHODS}
+    jobs = []
+    for (name, task), path in sorted(result.items()):
+        if name == "expert":
+            continue
+        per_rollout = json.loads(path.read_text())["per_rollout"]
+        for success in (True, False):
+            seed = next((r["seed"] for r in per_rollout if r["success"] == success), None)
+            if seed is None:
+                continue
+            folder = out / "videos" / f"{name}_{task}_seed{seed}"
+            args = list(evaluation_job(methods[name], task).args)
+            args[args.index("--seeds") + 1] = str(seed)
+            args[args.index("--out") + 1] = str(folder / "report.json")
+            job = Job([*args, "--video", str(folder)], out / "logs" / f"video_{name}_{task}_seed{seed}.log", folder / "report.json")
+            jobs.append((job, f"{task}_{name}"))
+    return jobs
+
+
+def copy_video(job: Job, name: str, videos: Path) -> None:
+    """Copy a rerun's mp4 to VIDEOS/NAME_{success,failure}_seedS.mp4, named by the rerun's own outcome."""
+    (rollout,) = json.loads(job.output.read_text())["per_rollout"]
+    videos.mkdir(parents=True, exist_ok=True)
+    outcome = "success" if rollout["success"] else "failure"
+    shutil.copyfile(rollout["video"], videos / f"{name}_{outcome}_seed{rollout['seed']}.mp4")
 
 
 if __name__ == "__main__":

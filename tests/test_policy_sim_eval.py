@@ -34,6 +34,8 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
     report = json.loads((out / "sim_eval.json").read_text())
     assert report["quick"] is True and report["evaluation_seeds"] == "1000-1000"
     assert report["command"].endswith("--quick --out " + str(out)) and report["wall_s"] > 0
+    assert report["jobs"]["reach.zarr"] > 0 and report["jobs"]["runs/takeover_reach/latest/config.json"] > 0
+    assert report["jobs"]["results/ours_black_frames_course.json"] > 0 and len(report["jobs"]) == 2 + 9 + 1 + 17
     assert {task: set(cells) for task, cells in report["tasks"].items()} == ROWS
     for cells in report["tasks"].values():
         for c in cells.values():
@@ -63,3 +65,20 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
     assert all(0.0 <= e.info["takeover_s"] < 1.0 and e.seed >= 500 for e in recoveries)
     takeover = json.loads((out / "runs" / "takeover_reach" / "latest" / "config.json").read_text())
     assert takeover["config"]["data"]["store"] == str(out / "reach_takeover.zarr")
+
+    # a rerun in the same directory reuses every finished job and says so: the same table, no job run;
+    # its videos are one success and one failure of each row that drives the robot, rerun on one seed
+    videos = tmp_path / "videos"
+    again = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out), "--videos", str(videos)],
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert [line for line in again.stdout.splitlines() if line.startswith("|")] == table
+    rerun = json.loads((out / "sim_eval.json").read_text())
+    assert set(rerun["jobs"]) == set(report["jobs"]) and set(rerun["jobs"].values()) == {None}
+    expected = set()
+    for task, rows in ROWS.items():
+        for row in rows - {"expert"}:
+            (rollout,) = json.loads((out / "results" / f"{row}_{task}.json").read_text())["per_rollout"]
+            expected.add(f"{task}_{row}_{'success' if rollout['success'] else 'failure'}_seed1000.mp4")
+    assert {p.name for p in videos.iterdir()} == expected
+    assert all(p.stat().st_size > 1000 for p in videos.iterdir())
