@@ -59,6 +59,10 @@ SCHEDULE_EPOCHS = 100
 TAKEOVER_WITHIN_S = 10.0  # handovers spread over the first 10 s: where reach's policy turns (expert episodes ~12 s)
 TAKEOVER_EPISODES = 120  # the round measured in policy/README (114 of 120 recorded)
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
+# On top of OURS per task. Course: the last two proprioception steps; with the latest alone the policy
+# never stops growing for the first turn (wrong branch 14/20): the stop is a change of mode at the same
+# state, and two steps show the mode (policy/README).
+OURS_FOR_TASK = {"course": ("model.proprio_history=2",), "reach": ()}
 RESULTS = Path(__file__).parent / "results"
 
 
@@ -115,6 +119,19 @@ class Job:
     seconds: float | None = field(default=None)  # None: not run by this bench (its output was there)
     writes: Path | None = None  # written under this name (removed first) and renamed to `output` when done
     starts_from: Path | None = None  # copied to `writes` first: the job appends to it
+
+
+def names_arg(allowed: set[str]):
+    """argparse type: a comma-separated list of names out of `allowed`."""
+
+    def parse(text: str) -> list[str]:
+        names = [name.strip() for name in text.split(",") if name.strip()]
+        unknown = [name for name in names if name not in allowed]
+        if unknown or not names:
+            raise argparse.ArgumentTypeError(f"{', '.join(unknown) or 'nothing'}: expected some of {', '.join(sorted(allowed))}")
+        return names
+
+    return parse
 
 
 def run_logged(job: Job, in_process: bool) -> None:
@@ -193,6 +210,9 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=64, help="recorded view size (default 64)")
     parser.add_argument("--jobs", type=int, default=None, help="subprocesses at a time (default 2, one per core; --quick: 1, in this process)")
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny model, 2-s scenes, 2 demos, 1 seed, all in this process")
+    parser.add_argument("--methods", type=names_arg({m.name for m in METHODS}), default=[m.name for m in METHODS],
+                        help="only these rows, comma-separated (default all; what they use is trained too)")
+    parser.add_argument("--tasks", type=names_arg(set(TASKS)), default=list(TASKS), help="only these tasks, comma-separated (default all)")
     parser.add_argument("--fresh", action="store_true", help="delete --out first instead of reusing finished jobs")
     parser.add_argument("--videos", type=Path, default=None, metavar="DIR",
                         help="at the end, record one success and one failure of every policy row (and replay) as mp4 in DIR")
@@ -231,7 +251,7 @@ def main() -> None:
     # 1. demonstrations, one task after the other, each spread over the workers
     stores = {task: out / f"{task}.zarr" for task in TASKS}
     jobs = []
-    for task in TASKS:
+    for task in args.tasks:
         partial = stores[task].with_name(stores[task].name + ".partial")  # renamed once complete
         collect = Job(["sim", "collect", "--task", scenes[task], "--episodes", str(demos[task]), "--out", str(partial),
                        "--size", f"{size}x{size}", "--workers", str(args.jobs)], out / "logs" / f"collect_{task}.log", stores[task],
@@ -245,14 +265,18 @@ def main() -> None:
     run_dir = {(m.name, task): out / "runs" / f"{m.name}_{task}" for m in METHODS for task in m.tasks if m.train is not None}
     chains = []
 
+    def selected(method: Method, task: str) -> bool:
+        return method.name in args.methods and task in args.tasks
+
     def training_and_rows(method: Method, task: str, store: Path) -> list[Job]:
-        """Train `method` on `store`, then evaluate it and the rows that use its checkpoint."""
+        """Train `method` on `store`, then evaluate it and the selected rows that use its checkpoint."""
         jobs = []
         if method.train is not None:
             run = run_dir[(method.name, task)]
             if not (run / "latest" / "config.json").is_file():
                 shutil.rmtree(run, ignore_errors=True)  # an unfinished run of an earlier bench
-            overrides = [*OURS, f"data.aux_choice={AUX_CHOICE[task]}", *method.train, *(QUICK_MODEL if args.quick else ())]
+            overrides = [*OURS, f"data.aux_choice={AUX_CHOICE[task]}", *OURS_FOR_TASK[task], *method.train,
+                         *(QUICK_MODEL if args.quick else ())]
             if not args.quick:
                 overrides += [f"train.max_steps={args.train_steps}", f"train.epochs={SCHEDULE_EPOCHS}"]
             train = ["train", "--preset", "sim-cnn", "--data", str(store), "--out", str(run), "--threads", "1", "--no-progress"]
@@ -260,15 +284,21 @@ def main() -> None:
                 train += ["--set", override]
             jobs.append(Job(train, out / "logs" / f"train_{method.name}_{task}.log", run / "latest" / "config.json"))
         for row in [method, *(m for m in METHODS if m.uses == method.name and task in m.tasks)]:
-            jobs.append(evaluation(row, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick))
+            if selected(row, task):
+                jobs.append(evaluation(row, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick))
         return jobs
+
+    def needed(method: Method, task: str) -> bool:
+        """A selected row is `method`'s, or uses or corrects its checkpoint (and so on down)."""
+        return selected(method, task) or any(needed(m, task) for m in METHODS
+                                             if (m.uses == method.name or m.corrects == method.name) and task in m.tasks)
 
     for method in sorted(METHODS, key=lambda m: m.cost, reverse=True):
         for task in method.tasks:
-            if method.uses is not None or method.corrects is not None:
-                continue  # in the chain of the method it uses or corrects
+            if method.uses is not None or method.corrects is not None or not needed(method, task):
+                continue  # in the chain of the method it uses or corrects, or not asked for
             chain = training_and_rows(method, task, stores[task])
-            for corrector in (m for m in METHODS if m.corrects == method.name and task in m.tasks):
+            for corrector in (m for m in METHODS if m.corrects == method.name and task in m.tasks and needed(m, task)):
                 # The demonstrations plus the expert's recoveries: collect appends to a copy of the demo store.
                 aggregate = out / f"{task}_{corrector.name}.zarr"
                 partial = aggregate.with_name(aggregate.name + ".partial")
@@ -284,8 +314,8 @@ def main() -> None:
     jobs += run_chains(chains, args.jobs, "train and evaluate")
     train_and_eval_s = time.perf_counter() - train_started
 
-    # 4. the table, the JSON, the chart
-    cells = {key: cell(json.loads(path.read_text())) for key, path in result.items()}
+    # 4. the table, the JSON, the chart: every cell finished in --out, by this run or an earlier one
+    cells = {key: cell(json.loads(path.read_text())) for key, path in result.items() if path.is_file()}
     lines = ["| method | " + " | ".join(TASKS) + " |", "|---|" + "---|" * len(TASKS)]
     for method in METHODS:
         row = []
@@ -313,7 +343,8 @@ def main() -> None:
         "evaluation_seeds": seed_range,
         "demonstrations": demos,
         "image_size": size,
-        "train_steps": {f"{m}_{t}": json.loads((run / "latest" / "config.json").read_text())["step"] for (m, t), run in run_dir.items()},
+        "train_steps": {f"{m}_{t}": json.loads((run / "latest" / "config.json").read_text())["step"] for (m, t), run in run_dir.items()
+                        if (run / "latest" / "config.json").is_file()},
         "quick": args.quick,
         "methods": {m.name: m.label for m in METHODS},
         "tasks": {task: {m.name: cells[(m.name, task)] for m in METHODS if (m.name, task) in cells} for task in TASKS},
@@ -332,7 +363,8 @@ def main() -> None:
         def evaluation_job(method: Method, task: str) -> Job:
             return evaluation(method, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick)
 
-        videos = video_jobs(result, evaluation_job, out)
+        asked = {(m.name, task): result[(m.name, task)] for m in METHODS for task in m.tasks if selected(m, task)}
+        videos = video_jobs(asked, evaluation_job, out)
         run_chains([[job] for job, _ in videos], args.jobs, "videos")
         for job, name in videos:
             copy_video(job, name, args.videos)

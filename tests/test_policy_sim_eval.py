@@ -66,19 +66,25 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
     takeover = json.loads((out / "runs" / "takeover_reach" / "latest" / "config.json").read_text())
     assert takeover["config"]["data"]["store"] == str(out / "reach_takeover.zarr")
 
-    # a rerun in the same directory reuses every finished job and says so: the same table, no job run;
-    # its videos are one success and one failure of each row that drives the robot, rerun on one seed
+    # a rerun in the same directory reuses every finished job and says so: the same table (every cell
+    # finished in the directory), no job run; its videos are one success and one failure of the rows asked
+    # for, each rerun on one seed
     videos = tmp_path / "videos"
-    again = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out), "--videos", str(videos)],
-                           capture_output=True, text=True, timeout=600)
+    again = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out), "--videos", str(videos),
+                            "--tasks", "course", "--methods", "ours,replay,expert"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert [line for line in again.stdout.splitlines() if line.startswith("|")] == table
     rerun = json.loads((out / "sim_eval.json").read_text())
-    assert set(rerun["jobs"]) == set(report["jobs"]) and set(rerun["jobs"].values()) == {None}
+    assert set(rerun["jobs"]) == {"course.zarr", "results/ours_course.json", "runs/ours_course/latest/config.json",
+                                  "results/replay_course.json", "results/expert_course.json"}
+    assert set(rerun["jobs"].values()) == {None} and rerun["tasks"] == report["tasks"]
     expected = set()
-    for task, rows in ROWS.items():
-        for row in rows - {"expert"}:
-            (rollout,) = json.loads((out / "results" / f"{row}_{task}.json").read_text())["per_rollout"]
-            expected.add(f"{task}_{row}_{'success' if rollout['success'] else 'failure'}_seed1000.mp4")
+    for row in ("ours", "replay"):
+        (rollout,) = json.loads((out / "results" / f"{row}_course.json").read_text())["per_rollout"]
+        expected.add(f"course_{row}_{'success' if rollout['success'] else 'failure'}_seed1000.mp4")
     assert {p.name for p in videos.iterdir()} == expected
     assert all(p.stat().st_size > 1000 for p in videos.iterdir())
+
+    bad = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out), "--methods", "ours,unknown"],
+                         capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "unknown: expected some of" in bad.stderr
