@@ -506,6 +506,12 @@ def run_monitor(args: argparse.Namespace) -> int:
                         for event in events:
                             live.console.print(event["text"], style=None if event["event"] == "link_back" else "bold red")
                         live.update(_monitor_table(args.port, state))
+            # A loaded host reads a snapshot late now and then: one late read at the very end is not a
+            # silent lead, so a stale link gets one more stale window before the verdict.
+            verdict_by = time.monotonic() + LINK_STALE_S
+            while watch.state == "stale" and time.monotonic() < verdict_by:
+                time.sleep(0.02)
+                state, _ = update()
         except KeyboardInterrupt:
             return 0  # Ctrl-C is how a live view ends
     if watch.state != "up":
