@@ -268,6 +268,9 @@ def main() -> None:
     def selected(method: Method, task: str) -> bool:
         return method.name in args.methods and task in args.tasks
 
+    def evaluation_job(method: Method, task: str) -> Job:
+        return evaluation(method, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick)
+
     def training_and_rows(method: Method, task: str, store: Path) -> list[Job]:
         """Train `method` on `store`, then evaluate it and the selected rows that use its checkpoint."""
         jobs = []
@@ -285,7 +288,7 @@ def main() -> None:
             jobs.append(Job(train, out / "logs" / f"train_{method.name}_{task}.log", run / "latest" / "config.json"))
         for row in [method, *(m for m in METHODS if m.uses == method.name and task in m.tasks)]:
             if selected(row, task):
-                jobs.append(evaluation(row, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick))
+                jobs.append(evaluation_job(row, task))
         return jobs
 
     def needed(method: Method, task: str) -> bool:
@@ -360,10 +363,7 @@ def main() -> None:
               for task in TASKS for m in METHODS if (m.name, task) in cells]
     plot_success_rates(counts, results_dir / "sim_eval.png", title=f"simulated benchmark, {seeds} rollouts per cell, 95% intervals")
     if args.videos is not None:
-        def evaluation_job(method: Method, task: str) -> Job:
-            return evaluation(method, task, scenes[task], stores[task], run_dir, seed_range, seeds, result, out, args.quick)
-
-        asked = {(m.name, task): result[(m.name, task)] for m in METHODS for task in m.tasks if selected(m, task)}
+        asked = [(m, task) for m in METHODS for task in m.tasks if selected(m, task) and m.name != "expert"]
         videos = video_jobs(asked, evaluation_job, out)
         run_chains([[job] for job, _ in videos], args.jobs, "videos")
         for job, name in videos:
@@ -389,22 +389,21 @@ def evaluation(method: Method, task: str, scene: str, store: Path, run_dir: dict
     return Job(["eval", str(checkpoint), *common], log, output)
 
 
-def video_jobs(result: dict, evaluation_job, out: Path) -> list[tuple[Job, str]]:
-    """Rerun the first successful and the first failed seed of every row but the expert's (its episodes
-    are the contact sheets) with a video: the row's evaluation job on one seed. Each with its video's
+def video_jobs(rows: list[tuple[Method, str]], evaluation_job, out: Path) -> list[tuple[Job, str]]:
+    """Rerun the first successful and the first failed seed of each row (the expert's episodes are the
+    contact sheets instead) with a video: the row's evaluation job on one seed. Each with its video's
     name, TASK_METHOD."""
-    methods = {m.name: m for m in METHODS}
     jobs = []
-    for (name, task), path in sorted(result.items()):
-        if name == "expert":
-            continue
-        per_rollout = json.loads(path.read_text())["per_rollout"]
+    for method, task in rows:
+        evaluated = evaluation_job(method, task)
+        per_rollout = json.loads(evaluated.output.read_text())["per_rollout"]
+        name = method.name
         for success in (True, False):
             seed = next((r["seed"] for r in per_rollout if r["success"] == success), None)
             if seed is None:
                 continue
             folder = out / "videos" / f"{name}_{task}_seed{seed}"
-            args = list(evaluation_job(methods[name], task).args)
+            args = list(evaluated.args)
             args[args.index("--seeds") + 1] = str(seed)
             args[args.index("--out") + 1] = str(folder / "report.json")
             job = Job([*args, "--video", str(folder)], out / "logs" / f"video_{name}_{task}_seed{seed}.log", folder / "report.json")
