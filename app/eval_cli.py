@@ -127,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
     for r in report.rollouts:
         outcome = "success" if r.success else f"failed: {r.failure}"
         latency = "" if r.latency_ms_mean is None else f", {r.latency_ms_mean:.0f} ms/step"
-        print(f"  seed {r.seed}: {outcome} after {r.duration_s:.1f} s{latency}")
+        layout = "".join(f" {choice}={option}" for choice, option in r.layout.items())
+        print(f"  seed {r.seed}{layout}: {outcome} after {r.duration_s:.1f} s{latency}")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         with staged(args.out) as partial:

@@ -101,6 +101,8 @@ def rollout(robot, controller, control_hz: float = CONTROL_HZ, video: Path | Non
         latency_ms_mean=round(float(np.mean(latencies)), 2) if latencies else None,
         latency_ms_max=round(float(np.max(latencies)), 2) if latencies else None,
         video=str(video) if video is not None else None,
+        layout=dict(robot.scene.picks),
+        tip_end=tuple(round(float(x), 3) for x in robot.physics.tip()),
     )
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -113,6 +113,8 @@ class Rollout:
     latency_ms_mean: float | None
     latency_ms_max: float | None
     video: str | None
+    layout: dict[str, str] = field(default_factory=dict)  # the scene's options in this rollout
+    tip_end: tuple[float, float, float] | None = None  # m, world: where the tip was at the verdict
 
 
 @dataclass(frozen=True)

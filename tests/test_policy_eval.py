@@ -92,6 +92,8 @@ def test_eval_cli_runs_a_checkpoint_with_video_and_report(store, short_course, t
     assert sum(report["failures"].values()) == 2
     for r, seed in zip(report["per_rollout"], (1000, 1001)):
         assert r["seed"] == seed and r["latency_ms_mean"] > 0 and r["ticks"] >= 5
+        assert set(r["layout"]) == {"end_side"} and r["layout"]["end_side"] in ("left", "right")
+        assert len(r["tip_end"]) == 3 and r["tip_end"][0] > 1.0  # grown past the base, along +x
         capture = cv2.VideoCapture(r["video"])
         assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == r["ticks"] + 1  # every tick plus the verdict
         ok, frame = capture.read()
