@@ -3,10 +3,7 @@ the world (body, tip, joints, objects) and the plan the scene file gives under `
 
 A plan is a list of steps, carried out in order:
 - `grow_until: {tip_in: REGION | length: L | length_grown: D | done: true}`: grow at a pace the tip
-  can take (never faster, so the base does not buckle), steering nothing; with `hold_aim: true` it
-  keeps steering the joint of the plan's last `aim: {at: POINT}` so that the tip's path still passes
-  through POINT (as an operator keeps the tip on course when the body is pushed off it), until the
-  tip is `_HOLD_NEAR` short of the point;
+  can take (never faster, so the base does not buckle), steering nothing;
 - `aim: {joint: J, at: POINT}`: stop growing, turn yaw joint J so that the tip's straight-on path passes
   through POINT (computed from where the body actually is), wait until the joint has settled, and
   correct once more if backlash or a blocked body left it off; `aim: {joint: J, heading_deg: H}`
@@ -21,11 +18,6 @@ A plan is a list of steps, carried out in order:
   learn it.
 Aims and bends turn the joint at most `rate_deg` per second (default `TURN_RATE_DEG`, like an
 operator's stick), not in one jump, so that a turn spans many control steps.
-`expert: {aim_error_deg: E}` makes every aim at a point miss it by a random angle (normal, standard
-deviation E, at most 2E; drawn from the episode's seed), held through the aim's own corrections, as a
-person's aim is never exact: with `hold_aim` the growth after it shows the correction, which is what a
-policy trained on the demonstrations must learn to make (the idea of noise injected into demonstrations,
-DART). Default 0: exact aims.
 POINT and REGION may carry `varies_with` / `offset` like scene items, so they follow the episode's
 layout (a privileged expert knows where the obstacle is). A joint that is not out of the tube yet is
 first grown out. Output: one `PositionAction` per call, meant for 15 Hz.
@@ -55,9 +47,6 @@ _TRACK_RATE_DEG = 8.0
 _TRACK_SLOW_ABOVE_DEG = 5.0  # a track grows slower while more than this is still to turn
 _TRACK_SLOW = 0.3  # share of the cruise feed while turning
 _OUT_OF_TUBE = 0.05  # m a joint must be out before a track turns it
-_MISS_STREAM = 1  # the expert's own random stream beside the robot's (seeded from the episode)
-# A held aim stops correcting this short of its point: close to it, a small miss is a large angle.
-_HOLD_NEAR = 0.3  # m
 # A track steers on an object only when a view shows a good part of it (this many of its 11 sample
 # points, about a third): a sliver at the edge of one view is nothing an operator, or a policy, acts on.
 _TRACK_MIN_POINTS = 3
@@ -70,7 +59,6 @@ class GrowUntil:
     region: Region | None = None
     length: float | None = None
     length_grown: float | None = None
-    hold: "Aim | None" = None  # keep this aim's path while growing (`hold_aim: true`)
 
 
 @dataclass(frozen=True)
@@ -79,7 +67,6 @@ class Aim:
     at: np.ndarray | None = None  # a point the tip's path must pass through
     heading: np.ndarray | None = None  # or a horizontal direction for the tip
     rate: float = np.deg2rad(TURN_RATE_DEG)  # rad/s
-    error_sd: float = 0.0  # rad: the aim misses by a random angle of this spread (aims at a point)
 
 
 @dataclass(frozen=True)
@@ -128,32 +115,22 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
         return float(np.deg2rad(fields.number("rate_deg", default, minimum=0.1)))
 
     roles = {o.role for o in spec.objects}
-    aim_error = float(np.deg2rad(plan.number("aim_error_deg", 0.0, minimum=0.0, maximum=20.0)))
     for fields in plan.sub_items("steps"):
         kinds = [k for k in ("grow_until", "aim", "bend", "track") if fields.has(k)]
         if len(kinds) != 1:
             raise fields.error(None, "each step needs exactly one of grow_until, aim, bend, track")
         step = fields.sub(kinds[0])
         if kinds[0] == "grow_until":
-            hold = None
-            hold_aim = step.raw("hold_aim", False)
-            if not isinstance(hold_aim, bool):
-                raise step.error("hold_aim", "must be true or false")
-            if hold_aim:
-                aims = [s for s in steps if isinstance(s, Aim) and s.at is not None]
-                if not aims:
-                    raise step.error("hold_aim", "no earlier step is an aim at a point")
-                hold = aims[-1]
             if step.has("tip_in"):
                 r = step.sub("tip_in")
-                steps.append(GrowUntil(region=Region(placed(r, "center"), r.vector("half", 3)), hold=hold))
+                steps.append(GrowUntil(region=Region(placed(r, "center"), r.vector("half", 3))))
                 r.finish()
             elif step.has("length"):
-                steps.append(GrowUntil(length=step.number("length", minimum=0), hold=hold))
+                steps.append(GrowUntil(length=step.number("length", minimum=0)))
             elif step.has("length_grown"):
-                steps.append(GrowUntil(length_grown=step.number("length_grown", minimum=0), hold=hold))
+                steps.append(GrowUntil(length_grown=step.number("length_grown", minimum=0)))
             elif step.raw("done", False) is True:
-                steps.append(GrowUntil(hold=hold))
+                steps.append(GrowUntil())
             else:
                 raise step.error(None, "give one of tip_in, length, length_grown, done: true")
         elif kinds[0] == "aim":
@@ -162,7 +139,7 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
                 raise step.error(None, "give exactly one of at, heading_deg")
             turn_rate = rate(step, TURN_RATE_DEG)
             if step.has("at"):
-                steps.append(Aim(joint=j, at=placed(step, "at"), rate=turn_rate, error_sd=aim_error))
+                steps.append(Aim(joint=j, at=placed(step, "at"), rate=turn_rate))
             else:
                 angle = np.deg2rad(step.number("heading_deg"))
                 direction = np.array([np.cos(angle), np.sin(angle), 0.0])
@@ -205,8 +182,6 @@ class ScriptedExpert:
         self._corrections = 0
         self._stalled_since: float | None = None
         self._goal = 0.0  # where the current aim or bend turns its joint to
-        self._miss = 0.0  # rad the current aim is off by (`aim_error_deg`)
-        self._rng = np.random.default_rng([robot.seed, _MISS_STREAM])
         self._last_call: float | None = None
         self._dt = 1.0 / 15.0  # s since the previous call (control steps are meant to be 15 Hz)
 
@@ -236,8 +211,6 @@ class ScriptedExpert:
                 if self._stalled_too_long() and self._recover():
                     continue
                 length = self._feed()
-                if step.hold is not None:
-                    self._hold(step.hold)
                 break
             if isinstance(step, Track):
                 length = self._track(step)
@@ -259,9 +232,7 @@ class ScriptedExpert:
         if isinstance(step, Bend):
             self._goal = self._clip(step.joint, step.angle)
         elif isinstance(step, Aim):
-            spread = step.error_sd
-            self._miss = float(np.clip(self._rng.normal(0.0, spread), -2 * spread, 2 * spread)) if spread else 0.0
-            self._goal = self._clip(step.joint, self.physics.q[step.joint] + self._aim_correction(step) + self._miss)
+            self._goal = self._clip(step.joint, self.physics.q[step.joint] + self._aim_correction(step))
 
     def _next(self) -> None:
         self.index += 1
@@ -311,28 +282,13 @@ class ScriptedExpert:
         if isinstance(step, Bend) or timed_out:
             return True
         # Settled: backlash, lag or a blocked body may have left the aim off; correct it.
-        error = self._aim_correction(step) + self._miss
+        error = self._aim_correction(step)
         if abs(error) <= _AIM_TOLERANCE or self._corrections >= _CORRECTIONS:
             return True
         self._corrections += 1
         self._goal = self._clip(j, self.targets[j] + error)
         self._step_started = physics.t
         return False
-
-    def _hold(self, aim: Aim) -> None:
-        """One step of a held aim: turn its joint (at the aim's rate) towards the angle that puts the
-        point back on the tip's path, once the miss exceeds the aim's tolerance; nothing once the point
-        is less than `_HOLD_NEAR` ahead of the tip."""
-        physics = self.physics
-        heading = physics.tip_heading()[:2]
-        ahead = (aim.at - physics.tip())[:2] @ heading / max(float(np.linalg.norm(heading)), 1e-9)
-        if ahead < _HOLD_NEAR:
-            return
-        error = self._aim_correction(aim)
-        if abs(error) <= _AIM_TOLERANCE:
-            return
-        goal = self._clip(aim.joint, physics.q[aim.joint] + error)
-        self.targets[aim.joint] = _toward(self.targets[aim.joint], goal, aim.rate * self._dt)
 
     def _track(self, step: Track) -> float:
         """One step of a `track`: the spool target, after turning towards what is in view."""

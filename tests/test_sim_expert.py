@@ -64,7 +64,7 @@ def test_expert_grows_mostly_and_turns_at_an_operators_rate():
     onsets = np.count_nonzero(moving[1:] & ~moving[:-1]) + int(moving[0])
     assert 5 <= onsets <= 25
     assert change.max() <= np.deg2rad(TURN_RATE_DEG) / CONTROL_HZ + 1e-6
-    assert moving.mean() < 0.35  # the turns, and the held aims' small corrections while growing
+    assert moving.mean() < 0.25
     growing = np.diff(actions[:, 0]) > 1e-4
     assert growing.mean() > 0.6
     # and the expert never buckles the base by feeding faster than the tip can grow
@@ -102,56 +102,3 @@ def test_open_loop_replay_mostly_fails_on_other_seeds():
     assert all(r.status.failure in ("missed", "fell_short", "stuck", "timeout") for r in results if not r.status.success)
     # ... while replaying it in its own episode reproduces the success exactly (determinism).
     assert replay(SimRobot("reach", seed=0, render=False), source.actions).status.success
-
-
-def _open_floor_plan(tmp_path, steps, aim_error_deg):
-    """An empty floor where nothing pushes the body: whatever the tip's heading becomes is the expert's doing."""
-    scene = {
-        "name": "open_floor", "time_limit": 45, "stuck_seconds": 10, "base": {"position": [0, 0]},
-        "initial_length": [1.1, 1.1],
-        "elements": [{"name": "floor", "shape": "box", "center": [0, 0, -0.05], "half": [8, 8, 0.05], "color": [0.5, 0.5, 0.5]}],
-        "success": {"tip_in": {"center": [7, 7, 0.1], "half": [0.1, 0.1, 0.1]}},
-        "expert": {"aim_error_deg": aim_error_deg, "steps": steps},
-    }
-    path = tmp_path / "open_floor.yaml"
-    path.write_text(yaml.safe_dump(scene))
-    return str(path)
-
-
-def _miss_deg(robot, point) -> float:
-    """Angle between the tip's heading and the direction to `point`, in the horizontal plane."""
-    heading = robot.physics.tip_heading()[:2]
-    to_point = np.asarray(point[:2]) - robot.physics.tip()[:2]
-    cosine = heading @ to_point / (np.linalg.norm(heading) * np.linalg.norm(to_point))
-    return float(np.rad2deg(np.arccos(np.clip(cosine, -1, 1))))
-
-
-def test_aims_miss_by_the_plans_error_and_a_held_aim_corrects_it_while_growing(tmp_path):
-    point = [4.0, 1.5, 0.08]
-
-    def grown(hold: bool, aim_error_deg: float, seed: int = 2) -> SimRobot:
-        steps = [{"grow_until": {"length": 1.3}}, {"aim": {"joint": 0, "at": point}},
-                 {"grow_until": {"length": 3.0, "hold_aim": hold}}]
-        robot = SimRobot(_open_floor_plan(tmp_path, steps, aim_error_deg), seed=seed, render=False)
-        run_expert(robot)
-        assert robot.physics.length >= 3.0
-        return robot
-
-    exact, missed, held = (_miss_deg(grown(hold, error), point) for hold, error in ((False, 0.0), (False, 10.0), (True, 10.0)))
-    # Even an exact aim drifts off while the body grows on (backlash, lag: 7 deg on this seed); this
-    # seed's drawn miss adds 5 more, kept through the aim's own corrections.
-    assert missed > exact + 3.0
-    assert held < 3.0 and held < exact - 3.0  # held, the aim brought the tip back on course
-
-
-def test_hold_aim_needs_an_earlier_aim_at_a_point(tmp_path):
-    from panovine.config_file import ConfigError
-
-    for steps, problem in [
-        ([{"grow_until": {"length": 1.3, "hold_aim": True}}], "no earlier step is an aim at a point"),
-        ([{"aim": {"joint": 0, "heading_deg": 0}}, {"grow_until": {"length": 1.3, "hold_aim": True}}], "no earlier step"),
-        ([{"aim": {"joint": 0, "at": [3, 0, 0]}}, {"grow_until": {"length": 1.3, "hold_aim": "yes"}}], "true or false"),
-    ]:
-        with pytest.raises(ConfigError, match=problem) as caught:
-            run_expert(SimRobot(_open_floor_plan(tmp_path, steps, 0.0), seed=1, render=False))
-        assert "hold_aim" in str(caught.value)
