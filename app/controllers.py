@@ -22,14 +22,18 @@ REPLAY_GRACE_S = 10.0  # s a replay holds its last action before it counts as ha
 
 
 class ExpertDriver:
-    """The scripted expert at the controls of a simulated robot."""
+    """The scripted expert at the controls of a simulated robot; with `resume`, it takes over an episode
+    under way and goes on with its plan from where the body already is."""
+
+    def __init__(self, resume: bool = False):
+        self.resume = resume
 
     def start(self, robot: Robot) -> None:
         from panovine.sim.expert import ScriptedExpert
 
         self.robot = robot
         with privileged(robot):
-            self.expert = ScriptedExpert(robot)
+            self.expert = ScriptedExpert(robot, resume=self.resume)
 
     def wants_observation(self, step: int) -> bool:
         return False  # the expert acts on the simulator's state
@@ -99,13 +103,14 @@ class ActionReplay:
 
 class Takeover:
     """`follower` (a policy) drives until `at_s` seconds into the episode; from then on the scripted expert
-    drives, starting from the state the policy left, with the joints held where they are. `taken` says
-    whether the expert has the controls; the expert's steps get an observation (they are recorded)."""
+    drives, starting from the state the policy left (joints held where they are, its plan resumed where the
+    body is). `taken` says whether the expert has the controls; the expert's steps get an observation (they
+    are recorded)."""
 
     def __init__(self, follower: ChunkFollower, at_s: float, hz: float = CONTROL_HZ):
         self.follower = follower
         self.handover_step = round(at_s * hz)
-        self.expert_driver = ExpertDriver()
+        self.expert_driver = ExpertDriver(resume=True)
         self.taken = False
 
     def start(self, robot: Robot) -> None:

@@ -17,10 +17,10 @@ Methods:
   placement/side loss, the latest proprioception only);
 - ours, every frame black: the same checkpoint, blind. A policy that sees must fall well below ours;
 - ours, held-out object (reach): the object no demonstration showed;
-- ours + expert takeover (reach): correction data. Ours drives a fresh set of demonstration seeds and the
-  scripted expert takes over at a time drawn per seed (`panovine sim collect --takeover`); the same
-  training runs again on the demonstrations plus these recoveries (one DAgger-style round). It is shown
-  blind as well;
+- ours + expert takeover: correction data. Ours drives a fresh set of demonstration seeds and the
+  scripted expert takes over at a time drawn per seed (`panovine sim collect --takeover`; on the course
+  its plan resumes where the body is); the same training runs again on the demonstrations plus these
+  recoveries (one DAgger-style round). It is shown blind as well;
 - no rebalancing (course) and single camera (reach): the paper's ablations of ours;
 - replay: the first demonstration's actions, open loop (the paper's trajectory-replay baseline);
 - privileged: the same model and training, given the scene vector (choices, offsets, object positions)
@@ -56,8 +56,9 @@ TAKEOVER_SEED_BASE = 500  # the seeds of expert-takeover episodes: neither demon
 # peak: how policy/README's ladder was measured. (No pass over a store before it exists: the takeover
 # row's store is collected in its chain.)
 SCHEDULE_EPOCHS = 100
-TAKEOVER_WITHIN_S = 10.0  # handovers spread over the first 10 s: where reach's policy turns (expert episodes ~12 s)
-TAKEOVER_EPISODES = 120  # the round measured in policy/README (114 of 120 recorded)
+# Takeover episodes per task and the seconds their handovers spread over: where reach's policy turns (its
+# expert episodes take about 12 s), most of the course (80-90 s), whose episodes cost seven times more.
+TAKEOVER = {"course": (60, 60.0), "reach": (120, 10.0)}
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 # On top of OURS per task. Course: the last two proprioception steps; with the latest alone the policy
 # never stops growing for the first turn (wrong branch 14/20): the stop is a change of mode at the same
@@ -87,9 +88,8 @@ METHODS = (
     Method("ours", "ours", train=(), cost=5),
     Method("ours_black_frames", "ours, every frame black", uses="ours", eval_flags=("--black-frames",)),
     Method("ours_held_out_object", "ours, held-out object", tasks=("reach",), uses="ours", eval_flags=("--pick", "target_kind=panel")),
-    # The course expert follows a plan from the start; only reach's tracking expert can take over anywhere.
-    Method("takeover", "ours + expert takeover (DAgger-style)", tasks=("reach",), train=(), corrects="ours", cost=5),
-    Method("takeover_black_frames", "ours + expert takeover, every frame black", tasks=("reach",), uses="takeover",
+    Method("takeover", "ours + expert takeover (DAgger-style)", train=(), corrects="ours", cost=5),
+    Method("takeover_black_frames", "ours + expert takeover, every frame black", uses="takeover",
            eval_flags=("--black-frames",)),
     Method("no_rebalancing", "no rebalancing", tasks=("course",), train=("data.rebalance_ratio=null", "data.decisive_weight=1"), cost=5),
     Method("single_camera", "single camera", tasks=("reach",), train=("data.cameras=[0]",), cost=2),
@@ -305,10 +305,11 @@ def main() -> None:
                 # The demonstrations plus the expert's recoveries: collect appends to a copy of the demo store.
                 aggregate = out / f"{task}_{corrector.name}.zarr"
                 partial = aggregate.with_name(aggregate.name + ".partial")
-                chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(2 if args.quick else TAKEOVER_EPISODES),
+                episodes, within_s = (2, 1.0) if args.quick else TAKEOVER[task]
+                chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(episodes),
                                   "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}",
                                   "--takeover", str(run_dir[(method.name, task)] / "latest"), "--out", str(partial),
-                                  "--takeover-within", str(1.0 if args.quick else TAKEOVER_WITHIN_S)],
+                                  "--takeover-within", str(within_s)],
                                  out / "logs" / f"collect_{corrector.name}_{task}.log", aggregate, writes=partial,
                                  starts_from=stores[task]))
                 chain += training_and_rows(corrector, task, aggregate)

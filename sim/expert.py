@@ -21,6 +21,15 @@ operator's stick), not in one jump, so that a turn spans many control steps.
 POINT and REGION may carry `varies_with` / `offset` like scene items, so they follow the episode's
 layout (a privileged expert knows where the obstacle is). A joint that is not out of the tube yet is
 first grown out. Output: one `PositionAction` per call, meant for 15 Hz.
+
+Taking over mid-episode (`resume=True`, from the state a policy left): the expert first runs the same
+episode from its start on a replica (no rendering, a few seconds for the course) and notes the body
+length at which each of its steps began. It then resumes with the `grow_until` that was under way at the
+body's present length (a little slack: a policy stops for a turn a few cm earlier or later), preceded by
+the aims and bends that led into it, carried out again from the actual state: a turn the policy made
+short is corrected, one it made right costs a moment. Aims at points already behind the tip are skipped
+(nothing behind can be aimed at). Body length, not where the tip is: turning a joint swings the whole
+body beyond it, so the tip leaves the region it stopped in.
 """
 
 from __future__ import annotations
@@ -29,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from panovine.robot import PositionAction
+from panovine.robot import CONTROL_HZ, PositionAction
 from panovine.config_file import ConfigError, Document, Fields
 from panovine.sim.scenes import Placement, Region, SceneInstance
 from panovine.sim.visibility import in_view, object_sample_points
@@ -50,6 +59,7 @@ _OUT_OF_TUBE = 0.05  # m a joint must be out before a track turns it
 # A track steers on an object only when a view shows a good part of it (this many of its 11 sample
 # points, about a third): a sliver at the edge of one view is nothing an operator, or a policy, acts on.
 _TRACK_MIN_POINTS = 3
+_RESUME_SLACK = 0.05  # m: a takeover at a length this short of a step's counts as having reached it
 
 
 @dataclass(frozen=True)
@@ -169,11 +179,13 @@ class ScriptedExpert:
     (no buckling), backs the tip off a little and repeats the last steering step, now from the state
     the body is really in; it gives up on that after `_RECOVERIES` tries."""
 
-    def __init__(self, robot):
+    def __init__(self, robot, resume: bool = False):
         self.robot = robot
         self.physics = robot.physics
-        self.agenda: list[Step | Retract] = list(read_plan(robot.scene, tuple(j.axis for j in robot.model.joints)))
+        self.plan = read_plan(robot.scene, tuple(j.axis for j in robot.model.joints))
+        self.agenda: list[Step | Retract] = list(self.plan)
         self.index = 0
+        self.begin_lengths: dict[int, float] = {}  # plan step -> body length when it began
         self.targets = self.physics.q.copy()  # hold the joints as the episode found them
         self.recoveries = 0
         self._aspect = robot.image_size[0] / robot.image_size[1]  # what the views frame
@@ -183,7 +195,9 @@ class ScriptedExpert:
         self._stalled_since: float | None = None
         self._goal = 0.0  # where the current aim or bend turns its joint to
         self._last_call: float | None = None
-        self._dt = 1.0 / 15.0  # s since the previous call (control steps are meant to be 15 Hz)
+        self._dt = 1.0 / CONTROL_HZ  # s since the previous call
+        if resume:
+            self.index = self._resume_index(_plan_lengths(robot.replica()))
 
     @property
     def step(self) -> Step | Retract | None:
@@ -224,7 +238,25 @@ class ScriptedExpert:
             break
         return PositionAction(base_length=length, joint_angles=self.targets.astype(np.float32))
 
+    def _resume_index(self, begin_lengths: dict[int, float]) -> int:
+        """The plan step to take over at (see the module's doc)."""
+        physics = self.physics
+        under_way = [i for i, step in enumerate(self.plan)
+                     if isinstance(step, GrowUntil) and begin_lengths.get(i, np.inf) <= physics.length + _RESUME_SLACK]
+        if not under_way:
+            return 0
+        start = under_way[-1]
+        while start > 0 and isinstance(self.plan[start - 1], (Aim, Bend)):
+            start -= 1
+        tip, heading = physics.tip(), physics.tip_heading()
+        while isinstance(aim := self.plan[start], Aim) and aim.at is not None and (aim.at - tip) @ heading < 0:
+            start += 1
+        return start
+
     def _begin(self, step: Step | Retract) -> None:
+        plan_index = next((i for i, planned in enumerate(self.plan) if planned is step), None)  # None: a back-off
+        if plan_index is not None:
+            self.begin_lengths.setdefault(plan_index, self.physics.length)
         self._step_started = self.physics.t
         self._step_length = self.physics.length
         self._corrections = 0
@@ -357,6 +389,15 @@ class ScriptedExpert:
         waiting = physics.payout / 2 - physics.slack - physics.length
         speed = CRUISE * physics.tip_speed_limit()
         return physics.odometer_length + max(0.0, speed / physics.config.spool_gain - max(waiting, 0.0))
+
+
+def _plan_lengths(robot) -> dict[int, float]:
+    """Run the expert on `robot` (a fresh episode) to its end; the body length at which each plan step began."""
+    expert = ScriptedExpert(robot)
+    while not robot.task_status().done:
+        robot.command(expert.act())
+        robot.wait_until(robot.now() + 1.0 / CONTROL_HZ)
+    return expert.begin_lengths
 
 
 def _toward(value: float, goal: float, step: float) -> float:

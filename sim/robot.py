@@ -56,6 +56,8 @@ class SimRobot(Robot):
         (the scene layout still comes from the seed): for tests that check exact effects."""
         self.task = task
         self.seed = int(seed)
+        self._episode_args = dict(task=task, seed=seed, demonstration=demonstration, picks=picks,
+                                  robot_model=robot_model, physics_config=physics_config, nominal=nominal)
         self.model = robot_model or RobotModel.load()
         self.config = physics_config or PhysicsConfig.load()
         self.spec = SceneSpec.load(task)
@@ -88,6 +90,10 @@ class SimRobot(Robot):
         self._dt = 1.0 / self.config.physics_hz
         self._status = judge(self.scene, self.physics)
         self._closed = False
+
+    def replica(self) -> "SimRobot":
+        """The same episode from its start (scene, robot and noise from the same seed), without rendering."""
+        return SimRobot(**self._episode_args, render=False)
 
     # ----------------------------------------------------------------- Robot
     def now(self) -> float:

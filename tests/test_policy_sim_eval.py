@@ -12,7 +12,8 @@ from panovine.episodes import EpisodeStore
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "sim_eval.py"
 ROWS = {
-    "course": {"expert", "ours", "ours_black_frames", "no_rebalancing", "replay", "privileged", "proprio_only"},
+    "course": {"expert", "ours", "ours_black_frames", "takeover", "takeover_black_frames", "no_rebalancing", "replay", "privileged",
+               "proprio_only"},
     "reach": {"expert", "ours", "ours_black_frames", "ours_held_out_object", "takeover", "takeover_black_frames", "single_camera",
               "replay", "privileged", "proprio_only"},
 }
@@ -35,7 +36,7 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
     assert report["quick"] is True and report["evaluation_seeds"] == "1000-1000"
     assert report["command"].endswith("--quick --out " + str(out)) and report["wall_s"] > 0
     assert report["jobs"]["reach.zarr"] > 0 and report["jobs"]["runs/takeover_reach/latest/config.json"] > 0
-    assert report["jobs"]["results/ours_black_frames_course.json"] > 0 and len(report["jobs"]) == 2 + 9 + 1 + 17
+    assert report["jobs"]["results/ours_black_frames_course.json"] > 0 and len(report["jobs"]) == 2 + 10 + 2 + 19
     assert {task: set(cells) for task, cells in report["tasks"].items()} == ROWS
     for cells in report["tasks"].values():
         for c in cells.values():
@@ -56,15 +57,16 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         ours = json.loads((out / "runs" / f"ours_{task}" / "latest" / "config.json").read_text())
         assert len(ours["cameras"]) == 19 and ours["config"]["data"]["privileged"] is False and ours["privileged_dim"] == 0
 
-    # one DAgger-style round: ours drove, the expert took over, and the same training ran on demos + recoveries
-    demos = EpisodeStore(out / "reach.zarr").episodes
-    aggregate = EpisodeStore(out / "reach_takeover.zarr").episodes
-    assert [e.seed for e in aggregate[: len(demos)]] == [e.seed for e in demos]
-    recoveries = aggregate[len(demos) :]
-    assert recoveries and all(e.info["takeover_policy"] == str(out / "runs" / "ours_reach" / "latest") for e in recoveries)
-    assert all(0.0 <= e.info["takeover_s"] < 1.0 and e.seed >= 500 for e in recoveries)
-    takeover = json.loads((out / "runs" / "takeover_reach" / "latest" / "config.json").read_text())
-    assert takeover["config"]["data"]["store"] == str(out / "reach_takeover.zarr")
+    # one DAgger-style round per task: ours drove, the expert took over, and the same training ran on demos + recoveries
+    for task in ROWS:
+        demos = EpisodeStore(out / f"{task}.zarr").episodes
+        aggregate = EpisodeStore(out / f"{task}_takeover.zarr").episodes
+        assert [e.seed for e in aggregate[: len(demos)]] == [e.seed for e in demos]
+        recoveries = aggregate[len(demos) :]
+        assert recoveries and all(e.info["takeover_policy"] == str(out / "runs" / f"ours_{task}" / "latest") for e in recoveries)
+        assert all(0.0 <= e.info["takeover_s"] < 1.0 and e.seed >= 500 for e in recoveries)
+        takeover = json.loads((out / "runs" / f"takeover_{task}" / "latest" / "config.json").read_text())
+        assert takeover["config"]["data"]["store"] == str(out / f"{task}_takeover.zarr")
 
     # a rerun in the same directory reuses every finished job and says so: the same table (every cell
     # finished in the directory), no job run; its videos are one success and one failure of the rows asked

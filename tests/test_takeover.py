@@ -1,6 +1,6 @@
 """Correction data by expert takeover: a policy drives, the scripted expert takes the controls at a set
 time from the state the policy left, and only the expert's part is recorded (`panovine sim collect
---takeover`)."""
+--takeover`). On the course, the expert's plan resumes where the body is."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from panovine.policy.config import load_config
 from panovine.policy.evaluation import ReplayController
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
-from panovine.sim.expert import ScriptedExpert
+from panovine.sim.expert import Aim, Bend, GrowUntil, ScriptedExpert
 from panovine.sim.robot import SimRobot
 from panovine.sim.scenes import write_scene_with_time_limit
 from policy_support import TINY_MODEL, TINY_TRAINING
@@ -101,3 +101,49 @@ def test_collect_keeps_no_episode_for_a_handover_that_never_came(checkpoint, tmp
     assert main(args) == 0
     assert "recorded 1 reach episode(s)" in capsys.readouterr().out
     assert [(e.seed, e.info["takeover_s"]) for e in EpisodeStore(out).episodes] == [(40, pytest.approx(0.47, abs=0.01))]
+
+
+def expert_run(seed: int):
+    """The course expert's own episode: its action and the plan step it was in at every control step."""
+    robot = SimRobot("course", seed=seed, render=False)
+    expert = ScriptedExpert(robot)
+    actions, steps = [], []
+    while not robot.task_status().done:
+        actions.append(expert.act())
+        steps.append(expert.index)
+        robot.command(actions[-1])
+        robot.wait_until(robot.now() + 1 / 15)
+    assert robot.task_status().success
+    return expert.plan, actions, steps
+
+
+def test_a_course_takeover_resumes_the_plan_at_the_turn_that_led_into_the_growth_under_way():
+    plan, actions, steps = expert_run(seed=3)
+    for at_s in (12.0, 45.0):  # growing on after the first turn; on the far platform after the lift
+        n = round(at_s * 15)
+        assert isinstance(plan[steps[n - 1]], GrowUntil)
+        robot = SimRobot("course", seed=3, render=False)
+        for action in actions[:n]:
+            robot.command(action)
+            robot.wait_until(robot.now() + 1 / 15)
+        resumed = ScriptedExpert(robot, resume=True)
+        # The steering steps just before the growth under way, carried out again from the actual state.
+        first = steps[n - 1]
+        while isinstance(plan[first - 1], (Aim, Bend)):
+            first -= 1
+        assert resumed.index == first < steps[n - 1]
+    assert ScriptedExpert(SimRobot("course", seed=3, render=False), resume=True).index == 0  # at the start: from the start
+
+
+def test_a_course_takeover_corrects_a_short_turn_the_policy_made():
+    """The policy's course failure (policy/README): joint 2 turned to -13 deg at the slope where the expert
+    turns it to about -40. The expert, taking over a few seconds later, turns it the rest of the way."""
+    _, actions, _ = expert_run(seed=3)
+    vectors = np.stack([a.vector() for a in actions])
+    aim_starts = int(np.argmax(np.abs(vectors[:, 3]) > np.deg2rad(5)))
+    short = vectors.copy()
+    short[:, 3] = np.maximum(short[:, 3], np.deg2rad(-13))
+    with SimRobot("course", seed=3, render=False) as robot:
+        result = run_takeover(robot, ReplayController(short, 15.0, 0.2), at_s=aim_starts / 15 + 4)
+    assert result.status.success, result.status
+    assert result.actions[:, 3].min() < np.deg2rad(-30)
