@@ -157,6 +157,7 @@ class FaultAfter(ExpertDriver):
     """The expert, until the robot fails at step `steps` (a motor that stops answering)."""
 
     def __init__(self, steps: int):
+        super().__init__()
         self.steps = steps
 
     def act(self, step, now, observation):
