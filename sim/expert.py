@@ -196,8 +196,9 @@ class ScriptedExpert:
         self._goal = 0.0  # where the current aim or bend turns its joint to
         self._last_call: float | None = None
         self._dt = 1.0 / CONTROL_HZ  # s since the previous call
-        if resume:
-            self.index = self._resume_index(_plan_lengths(robot.replica()))
+        if resume and any(isinstance(step, GrowUntil) for step in self.plan):  # else it starts at the start anyway
+            with robot.replica() as replica:
+                self.index = self._resume_index(_plan_lengths(replica))
 
     @property
     def step(self) -> Step | Retract | None:
