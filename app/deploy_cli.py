@@ -43,8 +43,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     policy.add_argument("--duration", type=positive_number, default=None, metavar="S",
                         help="stop after S seconds of robot time (default: until the simulated task ends; required on "
                              "the real robot)")
-    policy.add_argument("--execute-steps", type=positive_int_arg, default=4,
-                        help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default 4)")
+    policy.add_argument("--execute-steps", type=positive_int_arg, default=None,
+                        help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default: the checkpoint's model.execute_steps, the whole chunk unless set)")
     policy.add_argument("--no-ema", action="store_true", help="use the raw trained weights instead of the EMA average")
     policy.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
     policy.add_argument("--threads", type=positive_int_arg, default=1, help="torch CPU threads (default 1)")

@@ -43,7 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", default="1000-1009", help="rollout seeds, e.g. 1000-1019 or 3,5,8 (default 1000-1009; demos usually use 0..N-1)")
     parser.add_argument("--replay", metavar="STORE", help="baseline: replay a recorded demonstration open loop instead of running a policy")
     parser.add_argument("--replay-episode", type=int, help="episode of --replay to play (default: its first successful one of --task)")
-    parser.add_argument("--execute-steps", type=positive_int_arg, default=4, help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default 4)")
+    parser.add_argument("--execute-steps", type=positive_int_arg, default=None, help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default: the checkpoint's model.execute_steps, the whole chunk unless set)")
     parser.add_argument("--black-frames", action="store_true", help="diagnosis: blank every view before the policy sees it (a policy that scores the same has not learned to see)")
     parser.add_argument("--seen-only", action="store_true", help="draw only scene options the demonstrations saw (default: held-out options too, e.g. the unseen object)")
     parser.add_argument("--pick", action="append", default=[], type=pick_arg, metavar="CHOICE=OPTION", help="force a layout option in every rollout, e.g. --pick target_kind=panel (repeatable)")
@@ -78,6 +78,7 @@ def build_controller(args: argparse.Namespace):
     runner = PolicyRunner.from_checkpoint(args.checkpoint, device=args.device, use_ema=not args.no_ema, seed=args.seed)
     note(weights_note(Path(args.checkpoint), not args.no_ema))
     controller = PolicyController(runner, args.execute_steps, black_frames=args.black_frames)
+    note(f"each predicted chunk is followed for {controller.execute_steps} of its {runner.policy.action_horizon} steps")
     checkpoint = Path(args.checkpoint).resolve()
     run = checkpoint.parent if checkpoint.name == "latest" else checkpoint  # RUN/latest is named after RUN
     method = run.name + ("_black_frames" if args.black_frames else "")

@@ -40,6 +40,10 @@ class ModelConfig:
     # work (and hides the views' own motion, the same shortcut through the images).
     image_history: int | None = None
     action_horizon: int = 8  # T_p, predicted action steps at the policy rate
+    # T_a: policy ticks each predicted chunk is followed before the next prediction, in evaluation and
+    # deployment (their --execute-steps overrides it); None = the whole chunk. A policy asked again
+    # halfway can drop a turn half done (policy/README: course 7/20 following all 8 steps, 4/20 following 4).
+    execute_steps: int | None = None
     emb_dim: int = 768
     depth: int = 7
     heads: int = 8
@@ -54,6 +58,11 @@ class ModelConfig:
     # (e.g. the reach target's placement) from the view features; 0 = off. It never runs at inference.
     aux_loss_weight: float = 0.0
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
+
+    @property
+    def steps_executed(self) -> int:
+        """T_a: the ticks each chunk is followed (`execute_steps`, or the whole chunk)."""
+        return self.action_horizon if self.execute_steps is None else self.execute_steps
 
 
 @dataclass(frozen=True)
@@ -219,6 +228,7 @@ def _validate(config, prefix: str) -> None:
     if isinstance(config, ModelConfig):
         need(config.obs_history >= 1, "obs_history", "must be at least 1")
         need(config.action_horizon >= 1, "action_horizon", "must be at least 1")
+        need(config.execute_steps is None or 1 <= config.execute_steps <= config.action_horizon, "execute_steps", "must be in 1..action_horizon or null")
         need(config.emb_dim > 0 and config.emb_dim % config.heads == 0, "emb_dim", "must be a positive multiple of heads")
         need(config.depth >= 1, "depth", "must be at least 1")
         need(0.0 <= config.attn_dropout < 1.0, "attn_dropout", "must be in [0, 1)")

@@ -5,7 +5,7 @@ the controller gets a fresh observation and may return a new action chunk, whose
 at the recording rate (15 Hz) until the next one. Methods:
 
 - `PolicyController`: a trained checkpoint through `PolicyRunner`, predicting every `execute_steps`
-  ticks. The paper's other baselines are training flags of the same policy: no rebalancing
+  ticks (by default the checkpoint's `model.execute_steps`: the whole chunk unless set). The paper's other baselines are training flags of the same policy: no rebalancing
   (`data.rebalance_ratio=null`) and single camera (`data.cameras=[0]`), so they evaluate here unchanged.
 - `ReplayController`: open-loop replay of one recorded demonstration's absolute action trajectory,
   blind to the observations (the paper's trajectory-replay baseline).
@@ -36,7 +36,9 @@ class PolicyController:
 
     observes = True
 
-    def __init__(self, runner: PolicyRunner, execute_steps: int = 4, black_frames: bool = False):
+    def __init__(self, runner: PolicyRunner, execute_steps: int | None = None, black_frames: bool = False):
+        if execute_steps is None:
+            execute_steps = runner.info.config.model.steps_executed  # as the checkpoint's config says
         if not 1 <= execute_steps <= runner.policy.action_horizon:
             raise PolicyError(f"execute_steps must be in 1..{runner.policy.action_horizon}, got {execute_steps}")
         self.runner = runner

@@ -47,7 +47,7 @@ def test_deploy_on_the_simulated_robot_until_the_task_ends(capsys, checkpoint, s
     assert report["verdict"] == "timeout" and report["duration_s"] == pytest.approx(2.0, abs=0.1)
     assert 29 <= report["steps"] <= 31  # 15 Hz
     assert report["policy_ticks"] == pytest.approx(report["steps"] / 3, abs=1)  # 5 Hz
-    assert report["predictions"] == pytest.approx(report["policy_ticks"] / 4, abs=1)  # every 4 ticks
+    assert report["predictions"] == pytest.approx(report["policy_ticks"] / 8, abs=1)  # the whole 8-step chunk
     assert report["overruns"] == 0  # virtual time waits for the policy
     assert 0 < report["latency_ms_mean"] <= report["latency_ms_p95"] <= report["latency_ms_max"]
     # a step's work includes the inference that happened in it

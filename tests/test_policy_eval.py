@@ -3,6 +3,7 @@ simulator (on the course scene with a short time limit, so each rollout takes se
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -13,10 +14,13 @@ from panovine.app.arguments import UsageError
 from panovine.app.cli import main
 from panovine.app.eval_cli import parse_seeds
 from panovine.app.evaluation import rollout
-from panovine.policy.evaluation import ReplayController
+from panovine.config_file import ConfigError
+from panovine.policy.evaluation import PolicyController, ReplayController
+from panovine.policy.model import PolicyError
+from panovine.policy.runner import PolicyRunner
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
-from panovine.policy.config import load_config
+from panovine.policy.config import load_config, with_overrides
 from panovine.sim.robot import SimRobot
 from panovine.sim.scenes import write_scene_with_time_limit
 from policy_support import TINY_MODEL, TINY_TRAINING
@@ -32,6 +36,12 @@ def short_course(tmp_path_factory):
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     return write_synthetic_store(tmp_path_factory.mktemp("eval") / "demo.zarr", episodes=2, frames=24, image_size=(16, 16))
+
+
+@pytest.fixture(scope="module")
+def checkpoint(store, tmp_path_factory):
+    config = load_config("sim-small", [*TINY, f"data.store={store}"])
+    return train(config, tmp_path_factory.mktemp("run") / "tiny", progress=False).checkpoint
 
 
 class SpyRobot(SimRobot):
@@ -79,9 +89,26 @@ def test_replay_commands_the_recorded_actions_at_their_rate_without_looking(shor
     assert result.ticks == pytest.approx(result.duration_s / 0.2, abs=1.01)
 
 
-def test_eval_cli_runs_a_checkpoint_with_video_and_report(store, short_course, tmp_path, capsys):
-    config = load_config("sim-small", [*TINY, f"data.store={store}"])
-    checkpoint = train(config, tmp_path / "tiny", progress=False).checkpoint
+def test_policy_controller_follows_the_checkpoints_execution_horizon(checkpoint, short_course):
+    runner = PolicyRunner.from_checkpoint(checkpoint)
+    assert runner.info.config.model.execute_steps is None and runner.policy.action_horizon == 8
+
+    def predicting_ticks(controller, ticks=16):
+        with SimRobot(task=short_course, seed=1000, image_size=(16, 16), render=False) as robot:
+            controller.reset(robot)
+            return [i for i in range(ticks) if controller.tick(robot.observe(), robot.now()) is not None]
+
+    assert predicting_ticks(PolicyController(runner)) == [0, 8]  # unset: the whole chunk
+    assert predicting_ticks(PolicyController(runner, execute_steps=3)) == [0, 3, 6, 9, 12, 15]  # --execute-steps
+    runner.info = dataclasses.replace(runner.info, config=with_overrides(runner.info.config, ["model.execute_steps=4"]))
+    assert predicting_ticks(PolicyController(runner)) == [0, 4, 8, 12]  # the checkpoint's setting
+    with pytest.raises(PolicyError, match="execute_steps must be in 1..8"):
+        PolicyController(runner, execute_steps=9)
+    with pytest.raises(ConfigError, match="model.execute_steps: must be in 1..action_horizon"):
+        with_overrides(runner.info.config, ["model.execute_steps=9"])
+
+
+def test_eval_cli_runs_a_checkpoint_with_video_and_report(checkpoint, short_course, tmp_path, capsys):
     out, videos = tmp_path / "report.json", tmp_path / "videos"
     args = ["eval", str(checkpoint), "--task", short_course, "--seeds", "1000-1001", "--video", str(videos), "--out", str(out), "--no-progress", "--execute-steps", "2"]
     assert main(args) == 0
