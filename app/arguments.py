@@ -134,3 +134,10 @@ def image_size_arg(text: str) -> tuple[int, int]:
     if height < 8 or width < 8:
         raise argparse.ArgumentTypeError(f"frames must be at least 8x8 pixels, got {text!r}")
     return height, width
+
+
+def add_execute_steps_argument(parser) -> None:
+    """`--execute-steps`, shared by `eval` and `deploy`: unset, the checkpoint's `model.execute_steps` decides."""
+    parser.add_argument("--execute-steps", type=positive_int_arg, default=None,
+                        help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction "
+                             "(default: the checkpoint's model.execute_steps, the whole chunk unless set)")

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from panovine.app import loop
-from panovine.app.arguments import CommandError, UsageError, check_device, note, positive_int_arg, positive_number, seed_arg
+from panovine.app.arguments import CommandError, UsageError, add_execute_steps_argument, check_device, note, positive_int_arg, positive_number, seed_arg
 from panovine.app.rerun_view import add_rerun_arguments, check_rerun_arguments, open_listener
 from panovine.app.robots import add_robot_arguments, build_robot, check_robot_arguments, is_simulated, \
     load_robot_config, robot_errors, robot_spec
@@ -43,8 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     policy.add_argument("--duration", type=positive_number, default=None, metavar="S",
                         help="stop after S seconds of robot time (default: until the simulated task ends; required on "
                              "the real robot)")
-    policy.add_argument("--execute-steps", type=positive_int_arg, default=None,
-                        help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default: the checkpoint's model.execute_steps, the whole chunk unless set)")
+    add_execute_steps_argument(policy)
     policy.add_argument("--no-ema", action="store_true", help="use the raw trained weights instead of the EMA average")
     policy.add_argument("--device", default="cpu", help="torch device for the policy, e.g. cuda (default cpu)")
     policy.add_argument("--threads", type=positive_int_arg, default=1, help="torch CPU threads (default 1)")

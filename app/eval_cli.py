@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from panovine.app.arguments import UsageError, check_device, note, output_arg, pick_arg, positive_int_arg, seed_arg
+from panovine.app.arguments import UsageError, add_execute_steps_argument, check_device, note, output_arg, pick_arg, positive_int_arg, seed_arg
 from panovine.app.rerun_view import RerunListener, add_rerun_arguments, check_rerun_arguments, open_view
 from panovine.outputs import staged
 
@@ -43,7 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", default="1000-1009", help="rollout seeds, e.g. 1000-1019 or 3,5,8 (default 1000-1009; demos usually use 0..N-1)")
     parser.add_argument("--replay", metavar="STORE", help="baseline: replay a recorded demonstration open loop instead of running a policy")
     parser.add_argument("--replay-episode", type=int, help="episode of --replay to play (default: its first successful one of --task)")
-    parser.add_argument("--execute-steps", type=positive_int_arg, default=None, help="policy ticks (0.2 s) each predicted chunk is followed before the next prediction (default: the checkpoint's model.execute_steps, the whole chunk unless set)")
+    add_execute_steps_argument(parser)
     parser.add_argument("--black-frames", action="store_true", help="diagnosis: blank every view before the policy sees it (a policy that scores the same has not learned to see)")
     parser.add_argument("--seen-only", action="store_true", help="draw only scene options the demonstrations saw (default: held-out options too, e.g. the unseen object)")
     parser.add_argument("--pick", action="append", default=[], type=pick_arg, metavar="CHOICE=OPTION", help="force a layout option in every rollout, e.g. --pick target_kind=panel (repeatable)")

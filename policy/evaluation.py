@@ -5,8 +5,9 @@ the controller gets a fresh observation and may return a new action chunk, whose
 at the recording rate (15 Hz) until the next one. Methods:
 
 - `PolicyController`: a trained checkpoint through `PolicyRunner`, predicting every `execute_steps`
-  ticks (by default the checkpoint's `model.execute_steps`: the whole chunk unless set). The paper's other baselines are training flags of the same policy: no rebalancing
-  (`data.rebalance_ratio=null`) and single camera (`data.cameras=[0]`), so they evaluate here unchanged.
+  ticks (by default the checkpoint's `model.execute_steps`: the whole chunk unless set). The paper's
+  other baselines are training flags of the same policy: no rebalancing (`data.rebalance_ratio=null`)
+  and single camera (`data.cameras=[0]`), so they evaluate here unchanged.
 - `ReplayController`: open-loop replay of one recorded demonstration's absolute action trajectory,
   blind to the observations (the paper's trajectory-replay baseline).
 
