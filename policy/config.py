@@ -55,8 +55,13 @@ class ModelConfig:
     # base length is always relative.
     joint_actions: str = "relative"
     # Training only: weight of an auxiliary loss that predicts the episode's `data.aux_choice` option
-    # (e.g. the reach target's placement) from the view features; 0 = off. It never runs at inference.
+    # (e.g. the reach target's placement) from the view features; 0 = off. Its label is never needed at
+    # inference (see aux_token for the one use of the head there).
     aux_loss_weight: float = 0.0
+    # The auxiliary head's belief (its softmax over the options, gradient stopped) joins the decoder's
+    # observation tokens, so that the actions can follow the choice the views show; the head then runs
+    # at inference too, on the latest views (never on a label). Needs aux_loss_weight > 0.
+    aux_token: bool = False
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
 
     @property
@@ -236,6 +241,7 @@ def _validate(config, prefix: str) -> None:
         need(config.proprio_history is None or 1 <= config.proprio_history <= config.obs_history, "proprio_history", "must be in 1..obs_history or null")
         need(config.image_history is None or 1 <= config.image_history <= config.obs_history, "image_history", "must be in 1..obs_history or null")
         need(config.aux_loss_weight >= 0.0, "aux_loss_weight", "must be >= 0")
+        need(not config.aux_token or config.aux_loss_weight > 0.0, "aux_token", "needs aux_loss_weight > 0 (the head it reads is trained by that loss)")
     elif isinstance(config, DiffusionConfig):
         need(1 <= config.inference_steps <= config.train_steps, "inference_steps", "must be in [1, train_steps]")
         need(config.timestep_spacing in ("leading", "trailing", "linspace"), "timestep_spacing", "must be leading, trailing or linspace")

@@ -11,8 +11,10 @@ and predicts the noise (epsilon).
 A policy with no camera (`data.cameras=[]`) is the proprioception-only lower bound; the privileged
 upper bound (`data.privileged`) adds one token of the episode's scene vector and sees no camera.
 Black frames (hidden, dead or dropped cameras) all share one encoder pass: they are the same image.
-The training-only auxiliary head (`model.aux_loss_weight`) classifies a scene choice from the mean of
-the latest step's view embeddings, so that the encoder is rewarded for seeing the target.
+The auxiliary head (`model.aux_loss_weight`) classifies a scene choice from the latest step's view
+embeddings, camera by camera, so that the encoder is rewarded for seeing the target; its label is used
+only in training. With `model.aux_token` its belief (softmax, gradient stopped) is one more observation
+token, computed from the views at inference as in training.
 
 Noise schedule: diffusers `DDIMScheduler`, squared-cosine betas, 50 training steps. Inference takes 16
 steps with `timestep_spacing="trailing"`, visiting t = 49, 46, 43, 40, 37, 33, 30, 27, 24, 21, 18, 15, 11,
@@ -157,6 +159,7 @@ class DiffusionPolicy(nn.Module):
         self.privileged_normalizer = RangeNormalizer(privileged_dim) if privileged_dim else None
         # Per camera, so that which view sees the target (left or right of the body) reaches the head.
         self.aux_head = nn.Linear(num_cameras * width, aux_classes) if aux_classes and num_cameras else None
+        self.aux_token_proj = nn.Linear(aux_classes, width) if model.aux_token and self.aux_head is not None else None
         self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES, width)
         self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding and num_cameras else None
         self.history_emb = nn.Parameter(torch.zeros(model.obs_history, width))
@@ -217,6 +220,10 @@ class DiffusionPolicy(nn.Module):
                 views = views + self.camera_emb[None, None]
             parts.insert(0, views.reshape(batch, self.image_history * self.num_cameras, -1))
             ignore.insert(0, ~revealed[:, -self.image_history :].bool().reshape(batch, -1))
+        if self.aux_token_proj is not None:
+            belief = self.aux_logits(frame_features[:, -1], revealed[:, -1]).softmax(dim=-1).detach()
+            parts.append(self.aux_token_proj(belief)[:, None])
+            ignore.append(torch.zeros(batch, 1, dtype=torch.bool, device=proprio.device))
         if self.privileged_proj is not None:
             if privileged is None:
                 raise PolicyError("this policy is the privileged upper bound: it needs the scene vector")
@@ -265,14 +272,19 @@ class DiffusionPolicy(nn.Module):
             loss = loss + self.config.model.aux_loss_weight * self.aux_loss(features, batch["revealed"], batch["aux_label"])
         return loss
 
-    def aux_loss(self, features: torch.Tensor, revealed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-        """Cross-entropy of the scene choice predicted from the latest step's view embeddings, camera by
-        camera (hidden ones zeroed; label -1: unknown, ignored)."""
-        views = self.view_proj(features[:, -1])
+    def aux_logits(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
+        """The auxiliary head's logits (B, options) from one step's view embeddings (B, C, D_enc), camera
+        by camera (hidden cameras zeroed by `revealed` (B, C))."""
+        views = self.view_proj(view_features)
         if self.camera_emb is not None:
             views = views + self.camera_emb[None]
-        views = views * revealed[:, -1].to(views.dtype)[..., None]
-        logits = self.aux_head(views.flatten(1))
+        views = views * revealed.to(views.dtype)[..., None]
+        return self.aux_head(views.flatten(1))
+
+    def aux_loss(self, features: torch.Tensor, revealed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of the scene choice predicted from the latest step's view embeddings (label -1:
+        unknown, ignored)."""
+        logits = self.aux_logits(features[:, -1], revealed[:, -1])
         if bool((labels >= 0).any()):
             return F.cross_entropy(logits, labels, ignore_index=-1)
         return logits.sum() * 0.0

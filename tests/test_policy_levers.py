@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from panovine.policy import relative
+from panovine.policy.checkpoint import CheckpointInfo, load_policy, save_checkpoint
 from panovine.policy.config import ConfigError, load_config
 from panovine.policy.dataset import WindowSampler, is_decisive, load_policy_data
 from panovine.policy.encoders import ConvEncoder, SpatialSoftmax
@@ -136,6 +137,45 @@ def test_auxiliary_labels_come_from_the_episode_layout_and_train_the_encoder(sto
     plain = policy(batch, generator=torch.Generator().manual_seed(0))
     policy.aux_head = None
     assert policy(batch, generator=generator).item() == pytest.approx(plain.item())
+
+
+def test_auxiliary_token_conditions_the_actions_on_the_heads_belief_only(store, tmp_path):
+    config = load_config("sim-cnn", [*CNN, *TINY_TRAINING, f"data.store={store}", "data.val_fraction=0",
+                                     "model.aux_loss_weight=1.0", "data.aux_choice=side", "model.aux_token=true"])
+    data = load_policy_data(config)
+    policy = _fitted(config, data)
+    batch = _batch(data)
+    features = policy.encode_frames(batch["frames"])
+    tokens, ignore = policy.observation_tokens(features, batch["proprio"], batch["revealed"])
+    cameras = len(data.cameras) * policy.image_history
+    assert tokens.shape[1] == cameras + policy.proprio_history + 1 and ignore.shape == tokens.shape[:2]
+    # the denoising loss trains the token's projection, never the head through it (belief detached)
+    policy.eval()
+    policy(batch).backward()
+    assert policy.aux_token_proj.weight.grad.abs().sum() > 0
+    assert policy.aux_head.weight.grad is None or policy.aux_head.weight.grad.abs().sum() == 0
+    # at inference the head runs on the views: another belief gives other actions from the same noise
+    def predict():
+        return policy.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0))
+    before = predict()
+    torch.testing.assert_close(predict(), before)
+    with torch.no_grad():
+        policy.aux_head.bias.copy_(torch.tensor([20.0, -20.0]))
+        policy.aux_head.weight.zero_()
+        left = predict()
+        policy.aux_head.bias.copy_(torch.tensor([-20.0, 20.0]))
+        right = predict()
+    assert (left - right).abs().max() > 1e-4
+    # the checkpoint keeps the token: the reloaded policy predicts the same
+    info = CheckpointInfo(config, data.cameras, data.camera_names, data.image_size, data.control_hz, step=0, epoch=0,
+                          aux_classes=data.aux_classes)
+    reloaded, _ = load_policy(save_checkpoint(tmp_path / "latest", info, policy), use_ema=False)
+    torch.testing.assert_close(reloaded.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0)), right)
+
+
+def test_auxiliary_token_needs_the_auxiliary_loss():
+    with pytest.raises(ConfigError, match="aux_token"):
+        load_config("sim-cnn", ["model.aux_token=true"])
 
 
 def test_auxiliary_loss_needs_a_choice_the_store_records(store):
