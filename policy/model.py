@@ -220,15 +220,17 @@ class DiffusionPolicy(nn.Module):
                 views = views + self.camera_emb[None, None]
             parts.insert(0, views.reshape(batch, self.image_history * self.num_cameras, -1))
             ignore.insert(0, ~revealed[:, -self.image_history :].bool().reshape(batch, -1))
+        single = []  # one token each, always attended to
         if self.aux_token_proj is not None:
             belief = self.aux_logits(frame_features[:, -1], revealed[:, -1]).softmax(dim=-1).detach()
-            parts.append(self.aux_token_proj(belief)[:, None])
-            ignore.append(torch.zeros(batch, 1, dtype=torch.bool, device=proprio.device))
+            single.append(self.aux_token_proj(belief))
         if self.privileged_proj is not None:
             if privileged is None:
                 raise PolicyError("this policy is the privileged upper bound: it needs the scene vector")
-            parts.append(self.privileged_proj(self.privileged_normalizer.normalize(privileged))[:, None])
-            ignore.append(torch.zeros(batch, 1, dtype=torch.bool, device=proprio.device))
+            single.append(self.privileged_proj(self.privileged_normalizer.normalize(privileged)))
+        if single:
+            parts.append(torch.stack(single, dim=1))
+            ignore.append(torch.zeros(batch, len(single), dtype=torch.bool, device=proprio.device))
         tokens = torch.cat(parts, dim=1)
         if not (self.config.model.mask_unrevealed and self.num_cameras):
             return tokens, None
