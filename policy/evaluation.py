@@ -45,6 +45,7 @@ class PolicyController:
         self.runner = runner
         self.execute_steps = execute_steps
         self.black_frames = black_frames
+        self.sees = bool(runner.cameras) and not black_frames  # else its robot need not render
         self.period = runner.period
         self._tick = 0
         self._scene_vector: np.ndarray | None = None
@@ -70,6 +71,7 @@ class ReplayController:
     """Replays the recorded actions of one demonstration at their recorded rate, from the rollout's start."""
 
     observes = False
+    sees = False
 
     def __init__(self, actions: np.ndarray, control_hz: float, period: float):
         self.actions = np.asarray(actions, np.float32)

@@ -108,6 +108,33 @@ def test_policy_controller_follows_the_checkpoints_execution_horizon(checkpoint,
         with_overrides(runner.info.config, ["model.execute_steps=9"])
 
 
+def test_a_policy_that_reads_no_camera_is_evaluated_without_rendering(store, checkpoint, short_course, tmp_path, monkeypatch):
+    """Rendering is most of a rollout's time; a camera-free policy (the privileged and proprioception-only
+    bounds) or black frames need none, and skipping it changes nothing the policy is given."""
+    import panovine.app.evaluation as app_evaluation
+
+    config = load_config("sim-small", [*TINY, f"data.store={store}", "data.cameras=[]"])
+    blind = PolicyRunner.from_checkpoint(train(config, tmp_path / "blind", progress=False).checkpoint)
+    rendered = []
+
+    def spy_build_robot(spec):
+        rendered.append(spec.render)
+        return SpyRobot(task=spec.task, seed=spec.seed, image_size=spec.image_size, render=spec.render, demonstration=spec.demonstration)
+
+    monkeypatch.setattr(app_evaluation, "build_robot", spy_build_robot)
+    camera_policy = PolicyRunner.from_checkpoint(checkpoint)
+    for controller in (PolicyController(blind), PolicyController(camera_policy, black_frames=True), PolicyController(camera_policy)):
+        app_evaluation.evaluate(controller, "x", short_course, [1000], (16, 16), progress=False)
+    assert rendered == [False, False, True]
+
+    def commands(render):
+        with SpyRobot(task=short_course, seed=1000, image_size=(16, 16), render=render) as robot:
+            rollout(robot, PolicyController(blind), control_hz=15.0)
+            return np.stack([a for _, a in robot.commands])
+
+    np.testing.assert_array_equal(commands(render=False), commands(render=True))
+
+
 def test_eval_cli_runs_a_checkpoint_with_video_and_report(checkpoint, short_course, tmp_path, capsys):
     out, videos = tmp_path / "report.json", tmp_path / "videos"
     args = ["eval", str(checkpoint), "--task", short_course, "--seeds", "1000-1001", "--video", str(videos), "--out", str(out), "--no-progress", "--execute-steps", "2"]
