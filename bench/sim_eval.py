@@ -84,7 +84,7 @@ class Method:
 # Ours: what the levers measured in policy/README give together.
 OURS = ("model.proprio_history=1", "model.image_history=1", "model.aux_loss_weight=1.0", "data.decisive_weight=10",
         "augment.shift=0.0625")
-BLIND = ("data.cameras=[]", "model.aux_loss_weight=0", "model.aux_token=false", "data.decisive_weight=1")
+BLIND = ("data.cameras=[]", "model.aux_loss_weight=0", "model.aux_token=false")  # ours' levers less sight
 METHODS = (
     Method("expert", "expert (scripted)"),
     Method("ours", "ours", train=(), cost=5),

@@ -59,6 +59,8 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         # the auxiliary head's belief is a token of course's ours only; a blind row has no head to believe
         assert ours["config"]["model"]["aux_token"] is (task == "course")
         assert privileged["config"]["model"]["aux_token"] is False
+        # the bounds train like ours in all but sight: decisive windows oversampled alike
+        assert privileged["config"]["data"]["decisive_weight"] == ours["config"]["data"]["decisive_weight"] == 10
 
     # one DAgger-style round per task: ours drove, the expert took over, and the same training ran on demos + recoveries
     for task in ROWS:
