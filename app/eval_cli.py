@@ -54,7 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-backend", default="auto", choices=["auto", "gl", "numpy"], help="simulator renderer")
     parser.add_argument("--video", metavar="DIR", help="write one mp4 of the 19-view grid per rollout into DIR")
     parser.add_argument("--out", metavar="FILE", help="write the report (per rollout and summary) as JSON")
-    parser.add_argument("--seed", type=seed_arg, default=0, help="seed of the policy's sampling noise (default 0)")
+    parser.add_argument("--seed", type=seed_arg, default=0, help="seed of the policy's sampling noise, drawn afresh for each rollout from it and the rollout's seed (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_rerun_arguments(parser)
     parser.set_defaults(func=run)

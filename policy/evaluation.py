@@ -51,7 +51,7 @@ class PolicyController:
         self._scene_vector: np.ndarray | None = None
 
     def reset(self, robot) -> None:
-        self.runner.reset(clock=robot.now)
+        self.runner.reset(clock=robot.now, episode=getattr(robot, "seed", None))  # a real robot has no episode seed
         self._tick = 0
         self._scene_vector = robot.scene_vector() if self.runner.needs_scene_vector else None
 

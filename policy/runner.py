@@ -77,12 +77,16 @@ class PolicyRunner:
         policy, info = load_policy(path, device, use_ema)
         return cls(policy, info, device, **kwargs)
 
-    def reset(self, clock: Callable[[], float] | None = None) -> None:
-        """Start an episode: forget the history, restart the noise sequence from the seed, and read
-        staleness against `clock` (the robot's `now`; None keeps every action)."""
+    def reset(self, clock: Callable[[], float] | None = None, episode: int | None = None) -> None:
+        """Start an episode: forget the history, restart the noise sequence, and read staleness against
+        `clock` (the robot's `now`; None keeps every action). The sequence comes from the seed and
+        `episode` (a rollout's seed) together: one sequence for every episode would give each rollout of
+        an evaluation the same draws at the same ticks, and so the same luck (policy/README, "One noise
+        sequence per rollout"); None: from the seed alone."""
         self.clock = clock
         self._history: deque[_HistoryEntry] = deque(maxlen=self.policy.obs_history)
-        self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
+        noise_seed = self.seed if episode is None else int(np.random.SeedSequence([self.seed, episode]).generate_state(1)[0])
+        self._generator = torch.Generator(device=self.device).manual_seed(noise_seed)
 
     def _encode(self, frames: torch.Tensor) -> torch.Tensor:
         self.encoder_passes += frames.shape[0] * (frames.shape[1] if frames.dim() == 5 else 1)

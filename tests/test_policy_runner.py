@@ -67,6 +67,23 @@ def test_runner_sees_what_training_saw(setup):
     np.testing.assert_allclose(np.diff(chunk.times), 0.2)  # 5 Hz: 15 Hz recordings, stride 3
 
 
+def test_each_episode_draws_its_own_reproducible_noise(setup):
+    """The rollouts of an evaluation must not share one noise sequence (each would get the same luck at
+    the same tick); the same rollout seed gives the same draws again."""
+    store, _, policy, info = setup
+    runner = PolicyRunner(policy, info, seed=3)
+    obs = observation(store, 0)
+
+    def first_chunk(episode):
+        runner.reset(episode=episode)
+        return runner.step(obs).actions
+
+    a, b = first_chunk(1000), first_chunk(1001)
+    assert np.abs(a - b).max() > 1e-4
+    np.testing.assert_array_equal(first_chunk(1000), a)
+    assert np.abs(PolicyRunner(policy, info, seed=4).step(obs).actions - first_chunk(None)).max() > 1e-4  # the seed counts too
+
+
 def test_embedding_cache_halves_encoder_passes_and_changes_nothing(setup):
     store, _, policy, info = setup
     cached, uncached = PolicyRunner(policy, info, cache_embeddings=True), PolicyRunner(policy, info, cache_embeddings=False)
