@@ -56,9 +56,7 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         assert privileged["cameras"] == [] and privileged["config"]["data"]["privileged"] is True and privileged["privileged_dim"] > 0
         ours = json.loads((out / "runs" / f"ours_{task}" / "latest" / "config.json").read_text())
         assert len(ours["cameras"]) == 19 and ours["config"]["data"]["privileged"] is False and ours["privileged_dim"] == 0
-        # the auxiliary head's belief is a token of course's ours only; a blind row has no head to believe
-        assert ours["config"]["model"]["aux_token"] is (task == "course")
-        assert privileged["config"]["model"]["aux_token"] is False
+        assert ours["config"]["model"]["aux_loss_weight"] == 1.0 and privileged["config"]["model"]["aux_loss_weight"] == 0
         # the bounds train like ours in all but sight: decisive windows oversampled alike
         assert privileged["config"]["data"]["decisive_weight"] == ours["config"]["data"]["decisive_weight"] == 10
 
