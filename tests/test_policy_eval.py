@@ -9,6 +9,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from panovine.app.arguments import UsageError
 from panovine.app.cli import main
@@ -106,6 +107,19 @@ def test_policy_controller_follows_the_checkpoints_execution_horizon(checkpoint,
         PolicyController(runner, execute_steps=9)
     with pytest.raises(ConfigError, match="model.execute_steps: must be in 1..action_horizon"):
         with_overrides(runner.info.config, ["model.execute_steps=9"])
+
+
+def test_each_rollout_draws_the_noise_of_its_own_seed(checkpoint, short_course):
+    runner = PolicyRunner.from_checkpoint(checkpoint)
+    controller = PolicyController(runner)
+    states = {}
+    for seed in (1000, 1001):
+        with SimRobot(task=short_course, seed=seed, image_size=(16, 16), render=False) as robot:
+            controller.reset(robot)
+            states[seed] = runner._generator.get_state()
+    runner.reset(episode=1000)
+    assert torch.equal(states[1000], runner._generator.get_state())
+    assert not torch.equal(states[1000], states[1001])
 
 
 def test_a_policy_that_reads_no_camera_is_evaluated_without_rendering(store, checkpoint, short_course, tmp_path, monkeypatch):
