@@ -45,7 +45,6 @@ class PolicyController:
         self.runner = runner
         self.execute_steps = execute_steps
         self.black_frames = black_frames
-        self.sees = bool(runner.cameras) and not black_frames  # else its robot need not render
         self.period = runner.period
         self._tick = 0
         self._scene_vector: np.ndarray | None = None
@@ -61,6 +60,11 @@ class PolicyController:
         if self.black_frames:
             obs = dataclasses.replace(obs, frames=np.zeros_like(obs.frames))
         return self.runner.step(obs, predict=predict, scene_vector=self._scene_vector)
+
+    @property
+    def sees(self) -> bool:
+        """Whether any view reaches the policy; if not, its robot need not render."""
+        return bool(self.runner.cameras) and not self.black_frames
 
     @property
     def latencies_ms(self) -> list[float]:
