@@ -343,14 +343,16 @@ class _LinkWatch:
         return events
 
 
-def _node_state(node: Any, address: int, foreign: set[int], age_s: float | None, stale_after: float) -> str:
+def _node_state(node: Any, address: int, foreign: set[int], age_s: float | None, stale_after: float,
+                link_up: bool) -> str:
     if address in foreign:
         return "other_spec"
     if age_s is None:
         return "absent"  # never heard since the lead started
     if not node.present:
         return "lost"  # heard before; its values are the last ones
-    return "stale" if age_s > stale_after else "live"
+    # A closed port is seen at once, before the last values age past stale_after: they are not live.
+    return "stale" if age_s > stale_after or not link_up else "live"
 
 
 def _monitor_state(bus: BusClient, item: TimedSnapshot, readings: _Readings, rate: float, watch: _LinkWatch,
@@ -363,7 +365,7 @@ def _monitor_state(bus: BusClient, item: TimedSnapshot, readings: _Readings, rat
     for address, node in zip(NODES, snap.nodes):
         # How old the node's values are now: the lead's age of them when it sent the snapshot, plus the snapshot's.
         age_s = None if node.age_us == NEVER_HEARD_US else node.age_us / 1e6 + silent
-        state = _node_state(node, address, foreign, age_s, STALE_CYCLES * period)
+        state = _node_state(node, address, foreign, age_s, STALE_CYCLES * period, watch.state == "up")
         known = state not in ("absent", "other_spec")
         q = [v * wire.NodeSnapshot.SCALES["imu_quat"] for v in node.imu_quat]
         nodes.append({

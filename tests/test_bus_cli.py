@@ -363,3 +363,24 @@ def test_capture_stops_when_the_device_goes(capsys, tmp_path):
     # Not a capture of the 5 s asked for: status 1, and what the link carried until then is kept.
     assert code == 1 and "disappeared after" in err and "holds the capture up to there" in err
     assert "captured" in out and any(f.ok and f.direction == RX for f in decode_capture(tmp_path / "c.pvcap").frames)
+
+
+def test_monitor_shows_no_node_live_once_the_port_closed(capsys, tmp_path):
+    # 10 snapshots/s: a node is stale only 0.5 s after its last data, long after the closed port is seen.
+    link = tmp_path / "lead"
+    pty = Pty(link=link)
+    nodes = [wire.NodeSnapshot(present=True) for _ in range(6)]
+    with FakeLead(pty, hello=six_nodes(), snapshot_rate=10, nodes=nodes) as lead:
+        import threading
+
+        def unplug() -> None:
+            wait_until(lambda: len(lead.sent) > 10, 5, "a second of snapshots")
+            pty.close()
+
+        threading.Thread(target=unplug).start()
+        code, out, err = run(capsys, "monitor", "--port", str(link), "--json", "--refresh", "50", "--give-up", "1")
+    assert code == 1 and "(the port closed): giving up (--give-up 1)" in err
+    states = [line for line in map(json.loads, out.splitlines()) if "cycle" in line]
+    assert any(all(n["state"] == "live" for n in s["nodes"]) for s in states if s["link"]["state"] == "up")
+    lost = [s for s in states if s["link"]["state"] == "lost"]
+    assert lost and all(n["state"] == "stale" for s in lost for n in s["nodes"])
