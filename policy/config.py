@@ -245,7 +245,7 @@ def _validate(config, prefix: str) -> None:
     elif isinstance(config, DiffusionConfig):
         need(1 <= config.inference_steps <= config.train_steps, "inference_steps", "must be in [1, train_steps]")
         need(config.timestep_spacing in ("leading", "trailing", "linspace"), "timestep_spacing", "must be leading, trailing or linspace")
-        need(config.prediction_type == "epsilon", "prediction_type", "only epsilon is supported")
+        need(config.prediction_type in ("epsilon", "sample", "v_prediction"), "prediction_type", "must be epsilon, sample or v_prediction")
         need(config.input_perturbation >= 0.0, "input_perturbation", "must be >= 0")
     elif isinstance(config, AugmentConfig):
         need(0.0 <= config.camera_dropout < 1.0, "camera_dropout", "must be in [0, 1)")

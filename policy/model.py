@@ -253,7 +253,7 @@ class DiffusionPolicy(nn.Module):
 
     # --- training -------------------------------------------------------------------------------
     def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
-        """The training loss (epsilon MSE, plus the weighted auxiliary loss in training) on one batch;
+        """The training loss (the denoiser's MSE, plus the weighted auxiliary loss in training) on one batch;
         `generator` makes the noise reproducible."""
         proprio, actions = batch["proprio"], batch["actions"]
         size = proprio.shape[0]
@@ -269,10 +269,19 @@ class DiffusionPolicy(nn.Module):
         timesteps = torch.randint(0, self.scheduler.config.num_train_timesteps, (size,), generator=generator, device=target.device)
         # Input perturbation: the input carries slightly more noise than the target says (Ning et al.).
         noisy = self.scheduler.add_noise(target, noise + self.config.diffusion.input_perturbation * perturbation, timesteps)
-        loss = F.mse_loss(self.denoise(noisy, timesteps, tokens, ignore), noise)
+        loss = F.mse_loss(self.denoise(noisy, timesteps, tokens, ignore), self._denoiser_target(target, noise, timesteps))
         if self.training and self.aux_head is not None:
             loss = loss + self.config.model.aux_loss_weight * self.aux_loss(features, batch["revealed"], batch["aux_label"])
         return loss
+
+    def _denoiser_target(self, clean: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
+        """What the denoiser is trained to output (diffusion.prediction_type): the noise, the clean chunk, or v."""
+        kind = self.config.diffusion.prediction_type
+        if kind == "epsilon":
+            return noise
+        if kind == "sample":
+            return clean
+        return self.scheduler.get_velocity(clean, noise, timesteps)
 
     def aux_logits(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
         """The auxiliary head's logits (B, options) from one step's view embeddings (B, C, D_enc), camera
@@ -302,8 +311,8 @@ class DiffusionPolicy(nn.Module):
         batch = proprio.shape[0]
         x = torch.randn((batch, self.action_horizon, ACTION_DIM), generator=generator, device=proprio.device)
         for t in self.scheduler.timesteps:
-            eps = self.denoise(x, t.expand(batch).to(proprio.device), tokens, ignore)
-            x = self.scheduler.step(eps, int(t), x).prev_sample
+            predicted = self.denoise(x, t.expand(batch).to(proprio.device), tokens, ignore)
+            x = self.scheduler.step(predicted, int(t), x).prev_sample
         rel = self.action_normalizer.unnormalize(x)
         return relative.actions_to_absolute(rel, relative.reference(proprio), self.joints_relative)
 

@@ -66,6 +66,7 @@ def test_presets_load_and_paper_values():
         ("train.betas=[0.9]", "train.betas: expected a list of 2 values"),
         ("model.emb_dim=102", "model.emb_dim: must be a positive multiple of heads"),
         ("train", "expected KEY=VALUE"),
+        ("diffusion.prediction_type=x0", "diffusion.prediction_type: must be epsilon, sample or v_prediction"),
     ],
 )
 def test_config_errors_name_the_key(override, message):
@@ -250,6 +251,28 @@ def test_ddim_timesteps_are_the_documented_ones():
     assert policy.scheduler.config.beta_schedule == "squaredcos_cap_v2"
     assert policy.scheduler.config.prediction_type == "epsilon"
     assert policy.scheduler.timesteps.tolist() == inference_timesteps(policy.config.diffusion)
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample", "v_prediction"])
+def test_a_denoiser_that_hits_its_training_target_samples_the_clean_chunk(prediction_type):
+    # An oracle denoiser that outputs, for the noisy chunk it is given, exactly what training asks of it
+    # (for that chunk's clean value and implied noise): the sampler must then end at the clean chunk.
+    policy = fitted_policy(tiny_config(f"diffusion.prediction_type={prediction_type}")).eval()
+    batch = random_batch()
+    reference = relative.reference(batch["proprio"])
+    clean = policy.action_normalizer.normalize(relative.actions_to_relative(batch["actions"], reference)).clamp(-1, 1)
+    alphas = policy.scheduler.alphas_cumprod
+
+    def oracle(noisy, timesteps, tokens, ignore):
+        a = alphas[timesteps].view(-1, 1, 1)
+        noise = (noisy - a.sqrt() * clean) / (1 - a).sqrt()
+        return policy._denoiser_target(clean, noise, timesteps)
+
+    policy.denoise = oracle
+    features = policy.encode_frames(batch["frames"])
+    actions = policy.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0))
+    expected = relative.actions_to_absolute(policy.action_normalizer.unnormalize(clean), reference)
+    assert torch.allclose(actions, expected, atol=1e-4)
 
 
 def test_ema_decay_follows_its_formula_and_averages():
