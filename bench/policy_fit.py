@@ -1,8 +1,8 @@
 """How closely a checkpoint reproduces its demonstrations open loop: for windows along recorded episodes
 (one a second), the chunk the policy samples from the recorded observations against the chunk the
 demonstration holds, as the mean absolute error of the joint targets (degrees) and of the base length
-(metres). Windows are split by what the demonstration does in them: joints held or turning, body
-growing or stopped. A policy that fits badly here fails closed loop too; one that fits well may still
+(metres). Windows are split by what the demonstration does in them: joints held or turning (steering, as
+rebalancing counts it: `data.steering_threshold`), body growing or stopped. A policy that fits badly here fails closed loop too; one that fits well may still
 fail closed loop (its own states drift from the demonstrations'), which is what this tells apart.
 Prints one JSON line.
 
@@ -21,9 +21,8 @@ import numpy as np
 import torch
 
 from panovine.policy.checkpoint import load_policy
-from panovine.policy.dataset import load_policy_data
+from panovine.policy.dataset import is_steering, load_policy_data
 
-TURNING_RAD = np.deg2rad(0.5)  # a joint target that moves more than this over the chunk is turning
 GROWING_M = 0.02  # a base length target this far ahead of the body at the chunk's end is growing
 
 
@@ -33,12 +32,11 @@ def windows_of(data, episodes: set[int] | None, every: int):
     for dataset in (data.train, data.val):
         windows = dataset.windows
         anchors = windows.obs_rows[:, -1]
-        first = {}
-        for i, e in enumerate(windows.episode):
-            first.setdefault(int(e), int(anchors[i]))
-        for i, e in enumerate(windows.episode):
-            if (episodes is None or int(e) in episodes) and (anchors[i] - first[int(e)]) % every == 0:
-                picked.append((dataset, i))
+        # An episode's windows are consecutive, one per row from its first.
+        _, first_index, counts = np.unique(windows.episode, return_index=True, return_counts=True)
+        since_start = anchors - np.repeat(anchors[first_index], counts)
+        chosen = np.ones(len(anchors), bool) if episodes is None else np.isin(windows.episode, list(episodes))
+        picked += [(dataset, int(i)) for i in np.flatnonzero(chosen & (since_start % every == 0))]
     return picked
 
 
@@ -61,21 +59,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.data}: no windows in episodes {args.episodes}", file=sys.stderr)
         return 1
     generator = torch.Generator().manual_seed(args.seed)
-    errors = []
+    joint, length, turning, growing = [], [], [], []
     with torch.no_grad():
         for start in range(0, len(picked), 64):
             samples = [dataset[i] for dataset, i in picked[start : start + 64]]
             batch = {key: torch.stack([s[key] for s in samples]) for key in samples[0]}
             features = policy.encode_frames(batch["frames"]) if "frames" in batch else None
-            predicted = policy.predict_actions(features, batch["proprio"], batch["revealed"], generator, batch.get("privileged"))
+            predicted = policy.predict_actions(features, batch["proprio"], batch["revealed"], generator, batch.get("privileged")).numpy()
             demo, body = batch["actions"].numpy(), batch["proprio"][:, -1].numpy()
-            joint_error = np.rad2deg(np.abs(predicted.numpy()[..., 1:] - demo[..., 1:])).mean(axis=(1, 2))
-            length_error = np.abs(predicted.numpy()[..., 0] - demo[..., 0]).mean(axis=1)
-            turning = (np.abs(demo[:, -1, 1:] - demo[:, 0, 1:]) > TURNING_RAD).any(axis=1)
-            growing = demo[:, -1, 0] - body[:, 0] > GROWING_M
-            errors.append(np.stack([joint_error, length_error, turning, growing], axis=1))
-    joint, length, turning, growing = np.concatenate(errors).T
-    turning, growing = turning.astype(bool), growing.astype(bool)
+            joint.append(np.rad2deg(np.abs(predicted[..., 1:] - demo[..., 1:])).mean(axis=(1, 2)))
+            length.append(np.abs(predicted[..., 0] - demo[..., 0]).mean(axis=1))
+            turning.append(is_steering(demo, config.data.steering_threshold))
+            growing.append(demo[:, -1, 0] - body[:, 0] > GROWING_M)
+    joint, length, turning, growing = map(np.concatenate, (joint, length, turning, growing))
 
     def mean(x: np.ndarray) -> float | None:
         return round(float(x.mean()), 4) if len(x) else None
