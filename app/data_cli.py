@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -210,22 +211,23 @@ def _configure_check(actions) -> None:
     check.set_defaults(func=run_check)
 
 
-def _checked(path: Path, episodes: list[int] | None = None) -> StoreReport:
+def _checked(path: Path, episodes: list[int] | None = None, cameras: Sequence[int] | None = None) -> StoreReport:
     """`check_store` with a progress bar (log lines off a terminal)."""
     try:
         store = EpisodeStore(path)
         chosen = range(store.num_episodes) if episodes is None else episodes
-        total = sum(store.episodes[e].length for e in chosen) * store.meta.num_cameras
+        total = sum(store.episodes[e].length for e in chosen) * (store.meta.num_cameras if cameras is None else len(set(cameras)))
     except StoreError:
         total = 0  # check_store says what is wrong
     with progress_bar(total=total, unit="frame", desc=f"checking {path.name}", leave=False) as bar:
-        return check_store(path, episodes=episodes, progress=bar.update)
+        return check_store(path, episodes=episodes, cameras=cameras, progress=bar.update)
 
 
-def verified_store(path: Path, episodes: list[int] | None = None) -> StoreReport:
-    """The check `data check` runs (of `episodes` only, if given); CommandError naming the damaged
-    episodes. `train`, `data video` and `data merge` run it before they start."""
-    report = _checked(path, episodes)
+def verified_store(path: Path, episodes: list[int] | None = None, cameras: Sequence[int] | None = None) -> StoreReport:
+    """The check `data check` runs (of `episodes` only, and the frames of `cameras` only, if given);
+    CommandError naming the damaged episodes. `train` (the cameras it trains on), `data video` and
+    `data merge` run it before they start."""
+    report = _checked(path, episodes, cameras)
     if not report.ok:
         raise CommandError(report.damage_text())
     return report

@@ -68,8 +68,11 @@ def run(args: argparse.Namespace) -> int:
         check_device(args.device)
     check_run_dir(Path(args.out))
     check_rerun_arguments(args)
-    if config.data.store is not None:  # every frame and row it will train on, before the first epoch
-        verified_store(Path(config.data.store))
+    if config.data.store is not None:  # every row and frame it will train on, before the first epoch
+        try:
+            verified_store(Path(config.data.store), cameras=config.data.cameras)
+        except ValueError as err:
+            raise CommandError(f"data.cameras: {err}") from None
     if args.threads is not None:
         import torch
 

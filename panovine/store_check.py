@@ -3,6 +3,7 @@
 
     report = check_store("data/course.zarr")             # every frame read and verified
     report = check_store(path, frames=False)               # structure only (index, lengths, files): fast
+    report = check_store(path, cameras=[0, 1])              # rows, and the frames of cameras 0 and 1 only
     report.ok, report.damaged                               # {episode: [problem, ...]}
 
 Checks, per episode where a problem belongs to one:
@@ -10,7 +11,8 @@ Checks, per episode where a problem belongs to one:
   equal to the records' ends;
 - every low-dimensional array, the frame checksum array and every camera's frame array long enough for
   the committed rows, with the row shape the layout says; every frame file present;
-- with `frames`: every low-dimensional row readable and finite, every frame's checksum (episodes recorded
+- with `frames`: every low-dimensional row readable and finite, every frame's checksum (of `cameras` only,
+  if given; episodes recorded
   before checksums: the frame decodes to the store's frame size instead) and the episode's fingerprint
   (its record, low-dimensional rows and frame checksums as they were committed).
 """
@@ -53,6 +55,7 @@ class StoreReport:
     labels: dict[int, str] = field(default_factory=dict)  # episode -> "episode 3 (course seed 3)"
     unchecked: list[int] = field(default_factory=list)  # episodes without frame checksums
     frames_verified: int = 0
+    cameras_read: list[int] | None = None  # the cameras whose frames were checked; None: every camera
 
     @property
     def ok(self) -> bool:
@@ -77,6 +80,9 @@ class StoreReport:
             return f"{self.path}: DAMAGED ({what}): " + (names or "its index or metadata")
         if not self.frames_read:
             return f"{self.path}: structure ok ({what}); frame contents not read (`panovine data check` reads them)"
+        if self.cameras_read is not None and len(self.cameras_read) < self.cameras:
+            of = f"cameras {', '.join(map(str, self.cameras_read))}" if self.cameras_read else "no camera"
+            return f"{self.path}: ok ({what}; rows and {self.frames_verified} frame images of {of} verified)"
         return f"{self.path}: ok ({what}; {self.frames_verified} frame images verified)"
 
     def unchecked_note(self) -> str | None:
@@ -101,6 +107,7 @@ class StoreReport:
             "cameras": self.cameras,
             "frames_read": self.frames_read,
             "frames_verified": self.frames_verified,
+            "cameras_read": self.cameras_read,
             "store_problems": self.store_problems,
             "damaged_episodes": [{"episode": e, "label": self.labels.get(e), "problems": self.damaged[e]}
                                  for e in sorted(self.damaged)],
@@ -113,9 +120,10 @@ def _rows_text(rows: list[int]) -> str:
 
 
 def check_store(path: str | os.PathLike, *, frames: bool = True, episodes: Iterable[int] | None = None,
-                progress: Callable[[int], None] | None = None) -> StoreReport:
-    """Check the store at `path` (only `episodes` of it, if given); `progress(frames)` after each
-    episode's frames were read."""
+                cameras: Iterable[int] | None = None, progress: Callable[[int], None] | None = None) -> StoreReport:
+    """Check the store at `path` (only `episodes` of it, and the frames of `cameras` only, if given:
+    what a training on those cameras reads; ValueError for a camera the store lacks); `progress(frames)`
+    after each episode's frames were read."""
     report = StoreReport(Path(path))
     try:
         store = EpisodeStore(path)
@@ -128,10 +136,15 @@ def check_store(path: str | os.PathLike, *, frames: bool = True, episodes: Itera
     selected = list(range(store.num_episodes)) if episodes is None else list(episodes)
     report.labels = {e: store.episodes[e].label(e) for e in range(store.num_episodes)}
     report.unchecked = [e for e in selected if not store.episodes[e].checksums]
-    missing_frames = _check_structure(store, root, selected, report)
+    if cameras is not None:
+        report.cameras_read = sorted(set(cameras))
+        if bad := [c for c in report.cameras_read if not 0 <= c < store.meta.num_cameras]:
+            raise ValueError(f"camera {bad[0]} does not exist (the store has {store.meta.num_cameras})")
+    chosen_cameras = range(store.meta.num_cameras) if cameras is None else report.cameras_read
+    missing_frames = _check_structure(store, root, selected, chosen_cameras, report)
     if frames:
         report.frames_read = True
-        _check_contents(store, selected, missing_frames, report, progress)
+        _check_contents(store, selected, chosen_cameras, missing_frames, report, progress)
     return report
 
 
@@ -143,7 +156,8 @@ def _short_rows(report: StoreReport, store: EpisodeStore, selected: list[int], w
             report.add(e, f"{what} has {rows} rows; the episode needs rows {ep.start}..{ep.end - 1}")
 
 
-def _check_structure(store: EpisodeStore, root: zarr.Group, selected: list[int], report: StoreReport) -> dict:
+def _check_structure(store: EpisodeStore, root: zarr.Group, selected: list[int], cameras: Iterable[int],
+                     report: StoreReport) -> dict:
     """Index, array lengths and frame files; returns {(episode, camera): [missing rows]}."""
     try:
         ends = np.asarray(root["meta"]["episode_ends"][:], np.int64)
@@ -173,7 +187,7 @@ def _check_structure(store: EpisodeStore, root: zarr.Group, selected: list[int],
             continue
         _short_rows(report, store, selected, f"data/{name}", array.shape[0])
     missing: dict[tuple[int, int], list[int]] = {}
-    for camera in range(store.meta.num_cameras):
+    for camera in cameras:
         name = image_array_name(camera)
         _short_rows(report, store, selected, f"data/{name}", data[name].shape[0])
         chunk_dir = store.path / "data" / name / "c"
@@ -187,8 +201,8 @@ def _check_structure(store: EpisodeStore, root: zarr.Group, selected: list[int],
     return missing
 
 
-def _check_contents(store: EpisodeStore, selected: list[int], missing: dict, report: StoreReport,
-                    progress: Callable[[int], None] | None) -> None:
+def _check_contents(store: EpisodeStore, selected: list[int], cameras: Iterable[int], missing: dict,
+                    report: StoreReport, progress: Callable[[int], None] | None) -> None:
     with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1), thread_name_prefix="store-check") as pool:
         for e in selected:
             ep = store.episodes[e]
@@ -199,11 +213,10 @@ def _check_contents(store: EpisodeStore, selected: list[int], missing: dict, rep
                 report.add(e, str(err).removeprefix(f"{store.path}: "))
                 checksums = None
             jobs = [(camera, [row for row in range(ep.start, ep.end) if row not in missing.get((e, camera), ())])
-                    for camera in range(store.meta.num_cameras)]
+                    for camera in cameras]
             verified = 0
-            for camera, (problems, count, found) in zip(
-                    range(store.meta.num_cameras),
-                    pool.map(lambda job: _verify_frames(store, e, job[0], job[1], checksums), jobs)):
+            for (camera, _), (problems, count, found) in zip(
+                    jobs, pool.map(lambda job: _verify_frames(store, e, job[0], job[1], checksums), jobs)):
                 verified += found
                 report.damaged.setdefault(e, []).extend(problems)
                 if count > len(problems):
@@ -215,7 +228,7 @@ def _check_contents(store: EpisodeStore, selected: list[int], missing: dict, rep
                     and e not in report.damaged and episode_fingerprint(ep, lowdim, checksums) != ep.fingerprint:
                 report.add(e, "its record or low-dimensional rows changed since it was recorded (fingerprint mismatch)")
             if progress is not None:
-                progress(ep.length * store.meta.num_cameras)
+                progress(ep.length * len(jobs))
 
 
 def _read_lowdim(store: EpisodeStore, episode: int, report: StoreReport) -> dict[str, np.ndarray] | None:

@@ -17,6 +17,7 @@ from panovine.episodes import CHECKSUM_ARRAY, EpisodeStore, EpisodeWriter, Store
     merging_path
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.store_check import check_store
+from policy_support import TINY_MODEL, TINY_TRAINING
 
 
 @pytest.fixture(scope="module")
@@ -168,3 +169,36 @@ def test_a_killed_checksum_write_leaves_no_temporary_file_behind(store):
     with EpisodeWriter(store, EpisodeStore(store).meta):
         pass
     assert not leftover.exists() and check_store(store).ok
+
+
+def test_a_check_of_chosen_cameras_reads_only_their_frames_and_every_row(store):
+    path = chunk(store, 6, 25)  # episode 1
+    data = bytearray(path.read_bytes())
+    data[60] ^= 0x01
+    path.write_bytes(bytes(data))
+    spared = check_store(store, cameras=[0, 1])
+    assert spared.ok and spared.frames_verified == 3 * 24 * 2 and spared.cameras_read == [0, 1]
+    assert "rows and 144 frame images of cameras 0, 1 verified" in spared.summary()
+    assert list(check_store(store, cameras=[6]).damaged) == [1]
+    zarr.open_array(store / "data" / "joint_angles", mode="r+").__setitem__((5, 2), 0.25)  # episode 0
+    rows_only = check_store(store, cameras=[])
+    assert list(rows_only.damaged) == [0] and rows_only.frames_verified == 0
+    with pytest.raises(ValueError, match="camera 19 does not exist"):
+        check_store(store, cameras=[19])
+
+
+def test_training_checks_the_frames_of_its_cameras_only(store, tmp_path, capsys):
+    path = chunk(store, 6, 25)
+    path.write_bytes(path.read_bytes()[:-8] + b"damaged!")
+
+    def train(run: str, cameras: str) -> int:
+        overrides = [*TINY_MODEL, *TINY_TRAINING, "train.epochs=1", f"data.cameras={cameras}"]
+        return main(["train", "--preset", "sim-small", "--data", str(store), "--out", str(tmp_path / run), "--no-progress",
+                     *[arg for o in overrides for arg in ("--set", o)]])
+
+    assert train("spared", "[0,1]") == 0
+    capsys.readouterr()
+    assert train("hit", "[5,6]") == 1
+    assert "episode 1 (synthetic seed 1)" in capsys.readouterr().err
+    assert train("absent", "[25]") == 1
+    assert "data.cameras: camera 25 does not exist (the store has 19)" in capsys.readouterr().err
