@@ -1,6 +1,6 @@
 """Whole episodes on the in-process simulator, run by the one control loop: the scripted expert in closed
 loop (optionally handing every step to a recorder), a policy's episode that the expert takes over
-halfway (correction data), and the open-loop replay of a recorded action sequence in another episode (the
+halfway or, after the policy failed, from a moment before its failure (correction data), and the open-loop replay of a recorded action sequence in another episode (the
 paper's replay baseline). Used by `panovine sim`, the benchmark and the tests.
 """
 
@@ -86,6 +86,74 @@ def run_takeover(
     start = time.perf_counter()
     loop.run(robot, takeover, hz=control_hz, listeners=[actions, *listeners])
     return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
+
+
+@dataclass(frozen=True)
+class RewindResult:
+    """`run_rewind_takeover`: the policy's own verdict, and the expert's part (`None` when the policy
+    succeeded: nothing to correct)."""
+
+    policy_status: TaskStatus
+    trouble_s: float | None = None  # when the policy's failure began (see run_rewind_takeover)
+    handover_s: float | None = None
+    expert: EpisodeResult | None = None
+
+
+SNAPSHOT_EVERY_S = 0.5  # s between the moments a rewind can go back to
+_NEAR_FINAL_LENGTH = 0.02  # m: growth this close to the length at the verdict counts as having stopped
+
+
+class _Snapshots(loop.Listener):
+    """Keeps a snapshot of the episode every SNAPSHOT_EVERY_S and the body length at each step."""
+
+    def __init__(self):
+        self.taken: list = []
+        self.lengths: list[tuple[float, float]] = []
+
+    def on_step(self, robot, step: loop.Step) -> None:
+        now = robot.now()
+        self.lengths.append((now, robot.physics.length))
+        if not self.taken or now - self.taken[-1].t >= SNAPSHOT_EVERY_S - 1e-9:
+            self.taken.append(robot.snapshot())
+
+    def trouble(self, verdict: TaskStatus) -> float:
+        """When the failure began: the verdict's time, or earlier the moment the body stopped growing
+        (a policy that got stuck or hovered until the time ran out went wrong then, not at the end)."""
+        final = self.lengths[-1][1] if self.lengths else 0.0
+        stopped = next((t for t, length in self.lengths if length >= final - _NEAR_FINAL_LENGTH), verdict.t)
+        return min(verdict.t, stopped)
+
+    def before(self, t: float):
+        """The latest snapshot at or before `t` (the first one if none is)."""
+        return next((s for s in reversed(self.taken) if s.t <= t + 1e-9), self.taken[0])
+
+
+def run_rewind_takeover(
+    robot: SimRobot,
+    controller,
+    back_s: float,
+    on_step: Callable[[Observation, PositionAction], None] | None = None,
+    control_hz: float = CONTROL_HZ,
+    listeners: Sequence[loop.Listener] = (),
+) -> RewindResult:
+    """The chunk `controller` (a trained policy) drives the whole episode. Where it fails, the episode goes
+    back to `back_s` seconds before the failure began (the verdict, or the moment the body stopped
+    growing), and the scripted expert takes over from that state to the end: correction data exactly
+    where the policy goes wrong. Only the expert's steps reach `on_step` and the expert result.
+    `listeners` see both parts (time goes back between them)."""
+    snapshots = _Snapshots()
+    loop.run(robot, ChunkFollower(controller, control_hz), hz=control_hz, listeners=[snapshots, *listeners])
+    verdict = robot.task_status()
+    if verdict.success or not snapshots.taken:
+        return RewindResult(verdict)
+    trouble = snapshots.trouble(verdict)
+    start = snapshots.before(trouble - back_s)
+    robot.restore(start)
+    actions = _Actions(on_step)
+    began = time.perf_counter()
+    loop.run(robot, ExpertDriver(resume=True), hz=control_hz, listeners=[actions, *listeners])
+    expert = _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - began)
+    return RewindResult(verdict, trouble, start.t, expert)
 
 
 def replay(robot: SimRobot, actions: np.ndarray, control_hz: float = CONTROL_HZ, grace: float = REPLAY_GRACE_S) -> EpisodeResult:

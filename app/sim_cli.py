@@ -11,7 +11,9 @@ camera views as a labelled grid above a top and a side schematic of the body in 
 see the target framed green.
 `collect` records expert demonstrations at 15 Hz into a demonstration store (appending if it exists);
 with `--takeover CHECKPOINT` a trained policy drives each episode first and the expert takes over at a
-time drawn per seed, so the store gains demonstrations of recovering from where the policy goes wrong.
+time drawn per seed, so the store gains demonstrations of recovering from where the policy goes wrong;
+with `--takeover-rewind SECONDS` instead, the policy drives the whole episode and, where it fails, the
+episode goes back to a moment drawn in the SECONDS before the failure and the expert takes over there.
 `expert` measures the expert's success rate without rendering; with `--replay-from` it instead replays
 that seed's expert actions open loop in every episode (the replay baseline).
 """
@@ -73,8 +75,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     collect.add_argument("--takeover", type=Path, default=None, metavar="CHECKPOINT",
                          help="correction data: this policy drives each episode first and the expert takes over from "
                               "where it left the robot; only the expert's part is recorded")
-    collect.add_argument("--takeover-within", type=positive_number, default=12.0, metavar="SECONDS",
-                         help="with --takeover: the handover comes at a time drawn per seed in [0, SECONDS) (default 12)")
+    handover = collect.add_mutually_exclusive_group()
+    handover.add_argument("--takeover-within", type=positive_number, default=None, metavar="SECONDS",
+                          help=f"with --takeover: the handover comes at a time drawn per seed in [0, SECONDS) "
+                               f"(default {TAKEOVER_WITHIN_S:g})")
+    handover.add_argument("--takeover-rewind", type=positive_number, default=None, metavar="SECONDS",
+                          help="with --takeover: the policy drives the whole episode; where it fails, the episode goes "
+                               "back to a moment drawn per seed in the SECONDS before the failure began and the expert "
+                               "takes over from there (nothing is recorded where the policy succeeds)")
     _layout_argument(collect)
     _size_argument(collect, LEARNING_IMAGE_SIZE)
     add_rerun_arguments(collect)
@@ -194,17 +202,28 @@ def _record_episode(job: tuple, listeners=()) -> tuple[int, str, dict]:
     """One episode into its own store at `part` (so that parallel workers never share a writer);
     `listeners` (in-process only) see its steps too."""
     from panovine.episodes import EpisodeWriter
-    from panovine.app.rollouts import run_expert, run_takeover
+    from panovine.app.rollouts import run_expert, run_rewind_takeover, run_takeover
 
     args, seed, part = job
     robot = _robot(args, seed, render=True, size=args.size)
+    draw = np.random.default_rng([seed, 7])
     with robot, EpisodeWriter(part, store_meta(robot)) as writer:
         with writer.episode(task=robot.spec.name, seed=seed) as episode:
             info = {}
             if args.takeover is None:
                 result = run_expert(robot, on_step=episode.add, listeners=listeners)
+            elif args.takeover_rewind is not None:
+                back_s = float(draw.uniform(0.0, args.takeover_rewind))
+                rewind = run_rewind_takeover(robot, _takeover_policy(args.takeover), back_s, on_step=episode.add,
+                                             listeners=listeners)
+                if rewind.expert is None:  # the policy succeeded: nothing to correct
+                    episode.discard()
+                    return seed, None, {"success": None, "failure": POLICY_SUCCEEDED, "wall": 0.0}
+                result = rewind.expert
+                info = {"takeover_s": round(rewind.handover_s, 3), "takeover_policy": str(args.takeover),
+                        "policy_failure": rewind.policy_status.failure, "policy_trouble_s": round(rewind.trouble_s, 3)}
             else:
-                at_s = float(np.random.default_rng([seed, 7]).uniform(0.0, args.takeover_within))
+                at_s = float(draw.uniform(0.0, args.takeover_within or TAKEOVER_WITHIN_S))
                 result = run_takeover(robot, _takeover_policy(args.takeover), at_s, on_step=episode.add, listeners=listeners)
                 info = {"takeover_s": round(at_s, 3), "takeover_policy": str(args.takeover)}
                 if not result.steps:  # the policy ended the episode before the handover: nothing to learn from
@@ -218,6 +237,8 @@ def _record_episode(job: tuple, listeners=()) -> tuple[int, str, dict]:
 
 
 NO_HANDOVER = "ended_before_takeover"  # a takeover episode the policy ended first: nothing recorded
+POLICY_SUCCEEDED = "policy_succeeded"  # a rewind takeover the policy succeeded: nothing recorded
+TAKEOVER_WITHIN_S = 12.0
 
 
 @functools.lru_cache(maxsize=1)
@@ -240,6 +261,8 @@ def run_collect(args: argparse.Namespace) -> int:
         raise UsageError("--rerun and --rerun-save show one episode after another: use --workers 1")
     output_arg("--out", args.out, directory=True, parents=True)
     check_rerun_arguments(args)
+    if args.takeover is None and (args.takeover_within is not None or args.takeover_rewind is not None):
+        raise UsageError("--takeover-within and --takeover-rewind need --takeover CHECKPOINT")
     if args.takeover is not None:
         _takeover_policy(args.takeover)  # a checkpoint that does not load fails here, before any episode
     probe = _robot(args, seeds[0], render=False, size=args.size)
@@ -289,7 +312,7 @@ def run_collect(args: argparse.Namespace) -> int:
         if viewer is not None:
             viewer.close()
     summary = ", ".join(f"{k}: {v}" for k, v in sorted(outcomes.items()))
-    recorded = len(seeds) - outcomes[NO_HANDOVER]
+    recorded = len(seeds) - outcomes[NO_HANDOVER] - outcomes[POLICY_SUCCEEDED]
     print(f"{args.out}: recorded {recorded} {probe.spec.name} episode(s) (seeds {seeds[0]}..{seeds[-1]}); {summary}")
     return 0
 

@@ -20,12 +20,19 @@ Constructor options:
 - demonstration: never draw held-out scene options (e.g. the reach task's unseen object); set False
   for evaluation, or force options with picks={"target_kind": "panel"}.
 
+Going back in an episode: `snap = robot.snapshot()` keeps the moment (body, spool, joints, objects, the
+noise to come and the verdict); `robot.restore(snap)` returns to it, as often as wanted, and the episode
+goes on from there exactly as it did (correction data from just before a policy's failure).
+
 Privileged state for the scripted expert and for tests: `robot.physics` (body, joints, spool, objects)
 and `robot.scene` (the drawn geometry). Clock: `now()` is virtual time; `wait_until(t)` steps the
 physics at physics.yaml's rate (the last step is shortened to land on t exactly).
 """
 
 from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,6 +43,14 @@ from panovine.sim.physics import EpisodeParams, PhysicsConfig, VinePhysics
 from panovine.sim.scenes import SceneSpec, draw_scene, scene_vector
 from panovine.sim.task import TaskStatus, judge
 from panovine.sim.views import body_primitives, body_tube, camera_set, scene_primitives
+
+
+@dataclass(frozen=True)
+class SimSnapshot:
+    """A moment of one episode (`SimRobot.snapshot`); `t` is its time."""
+
+    t: float
+    state: tuple  # (physics, noise generator, verdict): private copies, never run
 
 
 class SimRobot(Robot):
@@ -94,6 +109,20 @@ class SimRobot(Robot):
     def replica(self) -> "SimRobot":
         """The same episode from its start (scene, robot and noise from the same seed), without rendering."""
         return SimRobot(**self._episode_args, render=False)
+
+    def snapshot(self) -> SimSnapshot:
+        """The episode's state now, to come back to with `restore`."""
+        return SimSnapshot(self.physics.t, self._copied((self.physics, self._noise, self._status)))
+
+    def restore(self, snapshot: SimSnapshot) -> None:
+        """Back to `snapshot` (taken of this episode); the snapshot stays as it was, for another restore."""
+        self.physics, self._noise, self._status = self._copied(snapshot.state)
+
+    def _copied(self, state: tuple) -> tuple:
+        # One deepcopy keeps the generator that physics and observe() share a single one; what never
+        # changes in an episode is shared, not copied.
+        fixed = (self.model, self.config, self.params, self.physics.static)
+        return copy.deepcopy(state, memo={id(x): x for x in fixed})
 
     # ----------------------------------------------------------------- Robot
     def now(self) -> float:

@@ -1,19 +1,24 @@
 """Correction data by expert takeover: a policy drives, the scripted expert takes the controls at a set
 time from the state the policy left, and only the expert's part is recorded (`panovine sim collect
---takeover`). On the course, the expert's plan resumes where the body is."""
+--takeover`); or the policy drives to its failure and the episode goes back to a snapshot before it
+(`--takeover-rewind`). On the course, the expert's plan resumes where the body is."""
 
 from __future__ import annotations
+
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from panovine.app.cli import main
-from panovine.app.rollouts import run_takeover
+from panovine.app.rollouts import SNAPSHOT_EVERY_S, run_expert, run_rewind_takeover, run_takeover
 from panovine.episodes import EpisodeStore
 from panovine.policy.config import load_config
 from panovine.policy.evaluation import ReplayController
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
+from panovine.robot import PositionAction
 from panovine.sim.expert import Aim, Bend, GrowUntil, ScriptedExpert
 from panovine.sim.robot import SimRobot
 from panovine.sim.scenes import write_scene_with_time_limit
@@ -101,6 +106,96 @@ def test_collect_keeps_no_episode_for_a_handover_that_never_came(checkpoint, tmp
     assert main(args) == 0
     assert "recorded 1 reach episode(s)" in capsys.readouterr().out
     assert [(e.seed, e.info["takeover_s"]) for e in EpisodeStore(out).episodes] == [(40, pytest.approx(0.47, abs=0.01))]
+
+
+def drive(robot, actions: np.ndarray) -> list[tuple]:
+    """Send `actions` one per control step; what the episode looks like after each."""
+    states = []
+    for action in actions:
+        robot.command(PositionAction.from_vector(action))
+        robot.wait_until(robot.now() + 1 / 15)
+        states.append((robot.physics.pos.copy(), robot.physics.q.copy(), robot.observe().proprio.base_length,
+                       robot.task_status().done))
+    return states
+
+
+def test_a_restored_snapshot_goes_on_exactly_as_the_episode_did_and_can_be_restored_again():
+    actions = wrong_turn(150)
+    with SimRobot(task="course", seed=5, image_size=(16, 16), render=False) as robot:
+        drive(robot, actions[:60])
+        snap = robot.snapshot()
+        first = drive(robot, actions[60:])
+        for _ in range(2):  # restoring leaves the snapshot as it was
+            robot.restore(snap)
+            assert robot.now() == snap.t == pytest.approx(4.0)
+            again = drive(robot, actions[60:])
+            for (pos_a, q_a, length_a, done_a), (pos_b, q_b, length_b, done_b) in zip(first, again):
+                np.testing.assert_array_equal(pos_a, pos_b)
+                np.testing.assert_array_equal(q_a, q_b)
+                assert length_a == length_b and done_a == done_b  # the noise to come is restored too
+
+
+def test_a_restored_snapshot_takes_the_verdict_back():
+    scene = write_scene_with_time_limit("reach", 2, Path(tempfile.mkdtemp()))
+    with SimRobot(task=str(scene), seed=0, image_size=(16, 16), render=False) as robot:
+        drive(robot, wrong_turn(15))
+        snap = robot.snapshot()
+        drive(robot, wrong_turn(30))
+        assert robot.task_status().failure == "timeout"
+        robot.restore(snap)
+        assert not robot.task_status().done
+
+
+def grow_then_hold(steps: int, grow_steps: int) -> np.ndarray:
+    """The wrong turn, but the spool stops paying out after `grow_steps`: a policy that stops and hovers."""
+    actions = wrong_turn(steps)
+    actions[grow_steps:, 0] = actions[grow_steps - 1, 0]
+    return actions
+
+
+def test_a_rewind_takeover_hands_over_before_the_policy_stopped_making_progress(tmp_path):
+    scene = write_scene_with_time_limit("reach", 8, tmp_path)
+    recorded = []
+    with SpyRobot(task=str(scene), seed=3, image_size=(16, 16), render=True) as robot:
+        policy = ReplayController(grow_then_hold(150, 45), control_hz=15.0, period=0.2)
+        result = run_rewind_takeover(robot, policy, back_s=1.0, on_step=lambda obs, action: recorded.append((obs, action)))
+    assert result.policy_status.failure == "timeout" and result.policy_status.t == pytest.approx(8.0, abs=0.05)
+    # The body stops growing when the spool stops paying out (3 s): the trouble began about then, not at 8 s.
+    assert 2.5 <= result.trouble_s < 4.0
+    assert result.trouble_s - 1.0 - SNAPSHOT_EVERY_S < result.handover_s <= result.trouble_s - 1.0
+    # The expert's part starts at the handover, from the state the policy had left then.
+    assert recorded[0][0].t == pytest.approx(result.handover_s)
+    assert len(recorded) == result.expert.steps == pytest.approx(15 * (8.0 - result.handover_s), abs=1)
+    assert result.expert.status.done
+    policy_steps = len(robot.commands) - len(recorded)
+    assert policy_steps == pytest.approx(120, abs=1)  # the policy drove to its verdict first
+    assert recorded[0][1].joint_angles[0] < np.deg2rad(-20.0)  # held where the wrong turn left it
+
+
+def test_a_rewind_takeover_records_nothing_where_the_policy_succeeds():
+    with SimRobot(task="reach", seed=4, image_size=(16, 16), render=False) as robot:
+        expert = run_expert(robot)
+    assert expert.status.success
+    with SimRobot(task="reach", seed=4, image_size=(16, 16), render=False) as robot:
+        result = run_rewind_takeover(robot, ReplayController(expert.actions, 15.0, 0.2), back_s=2.0)
+    assert result.policy_status.success and result.expert is None and result.handover_s is None
+
+
+def test_collect_with_a_rewind_takeover_records_the_expert_from_before_each_failure(checkpoint, tmp_path, capsys):
+    scene = write_scene_with_time_limit("reach", 4, tmp_path)  # the untrained policy cannot reach in 4 s
+    out = tmp_path / "corrections.zarr"
+    args = ["sim", "collect", "--task", str(scene), "--episodes", "2", "--seed-start", "40", "--size", "16x16",
+            "--takeover", str(checkpoint), "--takeover-rewind", "2", "--out", str(out)]
+    assert main(args) == 0
+    assert "recorded 2 reach episode(s)" in capsys.readouterr().out
+    store = EpisodeStore(out)
+    for e, episode in enumerate(store.episodes):
+        info = episode.info
+        assert info["policy_failure"] == "timeout" and 0 < info["policy_trouble_s"] <= 4.0
+        assert info["policy_trouble_s"] - 2.0 - SNAPSHOT_EVERY_S <= info["takeover_s"] <= info["policy_trouble_s"]
+        assert store.lowdim("t", e)[0] == pytest.approx(info["takeover_s"])
+    assert main(["sim", "collect", "--task", "reach", "--takeover-rewind", "2", "--out", str(tmp_path / "x.zarr")]) == 2
+    assert "need --takeover CHECKPOINT" in capsys.readouterr().err
 
 
 def expert_run(seed: int):
