@@ -5,9 +5,7 @@
 - `ChunkFollower`: a chunk controller of the policy layer (`PolicyController`: a trained policy;
   `ReplayController`: a recorded demonstration) ticked at its own period, whose timestamped targets are
   followed, interpolated, at the control rate in between;
-- `ActionReplay`: a recorded action sequence sent open loop, one action per step, then held a while;
-- `Takeover`: a policy drives until a set time, then the scripted expert takes the controls from the state
-  the policy left (correction data, `panovine sim collect --takeover`).
+- `ActionReplay`: a recorded action sequence sent open loop, one action per step, then held a while.
 """
 
 from __future__ import annotations
@@ -99,32 +97,3 @@ class ActionReplay:
         if step >= self.last_step:
             return None
         return Decision.position(PositionAction.from_vector(self.actions[min(step, len(self.actions) - 1)]))
-
-
-class Takeover:
-    """`follower` (a policy) drives until `at_s` seconds into the episode; from then on the scripted expert
-    drives, starting from the state the policy left (joints held where they are, its plan resumed where the
-    body is). `taken` says whether the expert has the controls; the expert's steps get an observation (they
-    are recorded)."""
-
-    def __init__(self, follower: ChunkFollower, at_s: float, hz: float = CONTROL_HZ):
-        self.follower = follower
-        self.handover_step = round(at_s * hz)
-        self.expert_driver = ExpertDriver(resume=True)
-        self.taken = False
-
-    def start(self, robot: Robot) -> None:
-        self.robot = robot
-        self.taken = False
-        self.follower.start(robot)
-
-    def wants_observation(self, step: int) -> bool:
-        return step >= self.handover_step or self.follower.wants_observation(step)
-
-    def act(self, step: int, now: float, observation: Observation | None) -> Decision:
-        if step < self.handover_step:
-            return self.follower.act(step, now, observation)
-        if not self.taken:
-            self.expert_driver.start(self.robot)
-            self.taken = True
-        return self.expert_driver.act(step, now, observation)

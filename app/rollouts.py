@@ -7,13 +7,14 @@ paper's replay baseline). Used by `panovine sim`, the benchmark and the tests.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
 from panovine.app import loop
-from panovine.app.controllers import REPLAY_GRACE_S, ActionReplay, ChunkFollower, ExpertDriver, Takeover
+from panovine.app.controllers import REPLAY_GRACE_S, ActionReplay, ChunkFollower, ExpertDriver
 from panovine.robot import CONTROL_HZ, Observation, PositionAction
 from panovine.sim.robot import SimRobot
 from panovine.sim.task import TaskStatus
@@ -36,20 +37,16 @@ class EpisodeResult:
 
 
 class _Actions(loop.Listener):
-    """Keeps every commanded position action; hands (observation, action) to `on_step` if given, for the
-    steps that `recording()` (default: all) says are recorded."""
+    """Keeps every commanded position action; hands (observation, action) to `on_step` if given."""
 
-    def __init__(self, on_step: Callable[[Observation, PositionAction], None] | None, recording: Callable[[], bool] = lambda: True):
+    def __init__(self, on_step: Callable[[Observation, PositionAction], None] | None):
         self.on_step_callback = on_step
-        self.recording = recording
         self.vectors: list[np.ndarray] = []
 
     def wants_observation(self, step: int) -> bool:
-        return self.on_step_callback is not None and self.recording()
+        return self.on_step_callback is not None
 
     def on_step(self, robot, step: loop.Step) -> None:
-        if not self.recording():
-            return
         if self.on_step_callback is not None:
             self.on_step_callback(step.observation, step.decision.action)
         self.vectors.append(step.decision.action.vector())
@@ -79,13 +76,40 @@ def run_takeover(
     listeners: Sequence[loop.Listener] = (),
 ) -> EpisodeResult:
     """The chunk `controller` (a trained policy) drives `robot` for `at_s` seconds, then the scripted expert
-    takes over and ends the episode. Only the expert's steps are handed to `on_step` and kept in the
-    result's actions: none when the task ended before the handover. `listeners` see every step."""
-    takeover = Takeover(ChunkFollower(controller, control_hz), at_s, control_hz)
-    actions = _Actions(on_step, recording=lambda: takeover.taken)
-    start = time.perf_counter()
-    loop.run(robot, takeover, hz=control_hz, listeners=[actions, *listeners])
-    return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
+    takes over from the state the policy left (joints held where they are, its plan resumed where the body
+    is) and ends the episode. Only the expert's steps are handed to `on_step` and kept in the result's
+    actions: none when the task ended before the handover. `listeners` see every step."""
+    _drive_policy(robot, controller, control_hz, listeners, duration=at_s)
+    return _drive_expert(robot, on_step, control_hz, listeners)
+
+
+def _drive_policy(robot: SimRobot, controller, control_hz: float, listeners: Sequence[loop.Listener],
+                  duration: float | None = None, extra: Sequence[loop.Listener] = ()) -> None:
+    """The policy's part of an episode. A policy that sees no view (camera-free, privileged) drives an
+    unrendered robot unless a listener (a viewer) shows the views: rendering 19 views at every tick is
+    most of such a rollout's time, and nothing would read them."""
+    with _rendering(robot, controller.sees or bool(listeners)):
+        loop.run(robot, ChunkFollower(controller, control_hz), hz=control_hz, duration=duration,
+                 listeners=[*extra, *listeners])
+
+
+def _drive_expert(robot: SimRobot, on_step, control_hz: float, listeners: Sequence[loop.Listener]) -> EpisodeResult:
+    """The scripted expert takes over the episode where it is and drives it to its end."""
+    actions = _Actions(on_step)
+    began = time.perf_counter()
+    if not robot.task_status().done:
+        loop.run(robot, ExpertDriver(resume=True), hz=control_hz, listeners=[actions, *listeners])
+    return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - began)
+
+
+@contextmanager
+def _rendering(robot: SimRobot, wanted: bool) -> Iterator[None]:
+    was = robot.render_enabled
+    robot.render_enabled = was and wanted
+    try:
+        yield
+    finally:
+        robot.render_enabled = was
 
 
 @dataclass(frozen=True)
@@ -142,18 +166,14 @@ def run_rewind_takeover(
     where the policy goes wrong. Only the expert's steps reach `on_step` and the expert result.
     `listeners` see both parts (time goes back between them)."""
     snapshots = _Snapshots()
-    loop.run(robot, ChunkFollower(controller, control_hz), hz=control_hz, listeners=[snapshots, *listeners])
+    _drive_policy(robot, controller, control_hz, listeners, extra=[snapshots])
     verdict = robot.task_status()
     if verdict.success or not snapshots.taken:
         return RewindResult(verdict)
     trouble = snapshots.trouble(verdict)
     start = snapshots.before(trouble - back_s)
     robot.restore(start)
-    actions = _Actions(on_step)
-    began = time.perf_counter()
-    loop.run(robot, ExpertDriver(resume=True), hz=control_hz, listeners=[actions, *listeners])
-    expert = _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - began)
-    return RewindResult(verdict, trouble, start.t, expert)
+    return RewindResult(verdict, trouble, start.t, _drive_expert(robot, on_step, control_hz, listeners))
 
 
 def replay(robot: SimRobot, actions: np.ndarray, control_hz: float = CONTROL_HZ, grace: float = REPLAY_GRACE_S) -> EpisodeResult:

@@ -60,6 +60,53 @@ def test_the_expert_takes_over_where_the_policy_left_the_robot_and_only_its_step
     assert max(a.joint_angles[0] for _, a in recorded) > first + np.deg2rad(10.0)
 
 
+class ViewSpy(SimRobot):
+    """Notes, at each observation, its time and whether any of its views was rendered."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.views: list[tuple[float, bool]] = []
+
+    def observe(self):
+        observation = super().observe()
+        self.views.append((observation.t, bool(observation.frames.any())))
+        return observation
+
+
+class LookingReplay(ReplayController):
+    """A replayed policy that takes an observation every tick, with or without looking at the views."""
+
+    observes = True
+
+    def __init__(self, actions: np.ndarray, sees: bool):
+        super().__init__(actions, control_hz=15.0, period=0.2)
+        self.sees = sees
+
+
+@pytest.mark.parametrize("rewind", [False, True])
+def test_a_policy_that_sees_no_view_drives_an_unrendered_robot_and_the_expert_part_is_rendered(rewind, tmp_path):
+    scene = write_scene_with_time_limit("reach", 5, tmp_path)
+    runs = {}
+    for sees in (True, False):
+        recorded = []
+        with ViewSpy(task=str(scene), seed=3, image_size=(16, 16), render=True) as robot:
+            policy = LookingReplay(grow_then_hold(75, 45), sees)
+            on_step = lambda obs, action: recorded.append(action.vector())  # noqa: E731
+            if rewind:
+                handover = run_rewind_takeover(robot, policy, back_s=1.0, on_step=on_step).handover_s
+            else:
+                handover = 2.0
+                run_takeover(robot, policy, at_s=handover, on_step=on_step)
+            assert robot.render_enabled  # as the robot was made, after both parts
+        policy_views = [rendered for t, rendered in robot.views[: -len(recorded)]]
+        expert_views = [rendered for t, rendered in robot.views[-len(recorded):]]
+        assert robot.views[-len(recorded)][0] == pytest.approx(handover)
+        assert len(policy_views) >= 10 and all(expert_views)  # the recorded part always has its views
+        assert all(policy_views) if sees else not any(policy_views)
+        runs[sees] = np.stack(recorded)
+    np.testing.assert_array_equal(runs[True], runs[False])  # rendering draws no noise: the same episode
+
+
 def test_no_expert_steps_when_the_task_ends_before_the_handover(tmp_path):
     scene = write_scene_with_time_limit("reach", 1, tmp_path)
     with SimRobot(task=str(scene), seed=0, image_size=(16, 16), render=False) as robot:
