@@ -30,6 +30,16 @@ the aims and bends that led into it, carried out again from the actual state: a 
 short is corrected, one it made right costs a moment. Aims at points already behind the tip are skipped
 (nothing behind can be aimed at). Body length, not where the tip is: turning a joint swings the whole
 body beyond it, so the tip leaves the region it stopped in.
+A body that has left the expert's way cannot go on from its length: a turn made too early, too far or
+the wrong way has put everything beyond it somewhere the rest of the plan does not fit (into the gap,
+along a wall, past the post on its wrong side). So the replica also keeps its body as it was each time
+it first reached a new length, and each point of the body, from the base out, is compared with the same
+material point of those replica bodies (from the one that had just grown it to the one as long as the
+body now: a turn made a little earlier or later swings it at another moment, not elsewhere). From the
+first point more than `_OFF_WAY` from all of them, the expert goes back: it retracts (the tip inverts
+back along the body's own path) to the last point before it that lay within `_ON_WAY`, turns the joints
+to the replica's angles at that length, and resumes the plan there: what an operator does with a vine
+that went astray, since everting material cannot be steered back from its end.
 """
 
 from __future__ import annotations
@@ -56,10 +66,14 @@ _TRACK_RATE_DEG = 8.0
 _TRACK_SLOW_ABOVE_DEG = 5.0  # a track grows slower while more than this is still to turn
 _TRACK_SLOW = 0.3  # share of the cruise feed while turning
 _OUT_OF_TUBE = 0.05  # m a joint must be out before a track turns it
+_CLEAR_OF_TUBE = 0.03  # m a joint must be out before an aim or bend turns it
 # A track steers on an object only when a view shows a good part of it (this many of its 11 sample
 # points, about a third): a sliver at the edge of one view is nothing an operator, or a policy, acts on.
 _TRACK_MIN_POINTS = 3
 _RESUME_SLACK = 0.05  # m: a takeover at a length this short of a step's counts as having reached it
+_OFF_WAY = 0.2  # m a body point may lie from the expert's own body at that length before the body counts as astray
+_ON_WAY = 0.08  # m: a body point this close to the expert's still lies on its way (where a retraction stops)
+_REWAY_MIN = 0.1  # m: a shorter retraction than this is not worth it (the plan's aims correct that much)
 
 
 @dataclass(frozen=True)
@@ -96,9 +110,12 @@ class Track:
 
 @dataclass(frozen=True)
 class Retract:
-    """Not in plans: the expert's own back-off when the tip stalls."""
+    """Not in plans: the expert's own back-off when the tip stalls, or its way back to where a body that
+    went astray still lay on the expert's way (then `joints`: the angles to turn every joint to when
+    it is done)."""
 
     length: float
+    joints: np.ndarray | None = None
 
 
 Step = GrowUntil | Aim | Bend | Track
@@ -198,7 +215,8 @@ class ScriptedExpert:
         self._dt = 1.0 / CONTROL_HZ  # s since the previous call
         if resume and any(isinstance(step, GrowUntil) for step in self.plan):  # else it starts at the start anyway
             with robot.replica() as replica:
-                self.index = self._resume_index(_plan_lengths(replica))
+                own = _own_run(replica)
+            self._take_over(own)
 
     @property
     def step(self) -> Step | Retract | None:
@@ -214,7 +232,10 @@ class ScriptedExpert:
             if self._step_started is None:
                 self._begin(step)
             if isinstance(step, Retract):
-                if self._step_length - physics.length >= step.length or physics.t - self._step_started > _STEP_TIMEOUT:
+                allowed = _STEP_TIMEOUT + step.length / physics.config.retract_speed
+                if self._step_length - physics.length >= step.length or physics.t - self._step_started > allowed:
+                    if step.joints is not None:
+                        self._rejoin(step.joints)
                     self._next()
                     continue
                 length = physics.odometer_length - step.length
@@ -230,7 +251,7 @@ class ScriptedExpert:
             if isinstance(step, Track):
                 length = self._track(step)
                 break
-            if physics.length < physics.model.joints[step.joint].s + 0.03:
+            if physics.length < physics.model.joints[step.joint].s + _CLEAR_OF_TUBE:
                 length = self._feed()  # grow the joint out of the tube first
                 break
             if self._steer(step):
@@ -239,17 +260,43 @@ class ScriptedExpert:
             break
         return PositionAction(base_length=length, joint_angles=self.targets.astype(np.float32))
 
-    def _resume_index(self, begin_lengths: dict[int, float]) -> int:
-        """The plan step to take over at (see the module's doc)."""
+    def _take_over(self, own: "_OwnRun") -> None:
+        """Where in the plan a takeover starts, and the retraction before it if the body went astray."""
         physics = self.physics
+        length = self._way_back(own)
+        if length is None:
+            self.index = self._resume_index(own.begin_lengths, physics.length, physics.tip(), physics.tip_heading())
+            return
+        tip, frame = physics.point_at(length)
+        self.index = self._resume_index(own.begin_lengths, length, tip, frame[:, 0])
+        self.agenda.insert(self.index, Retract(physics.length - length, joints=own.joints_at(length)))
+
+    def _way_back(self, own: "_OwnRun") -> float | None:
+        """The body length to retract to, where the body went astray from the expert's own (None: it did not).
+        Each point of the body is compared with the same material point of the own run's body at every
+        length from that point's to the present one: later turns swing it, an early or late turn swings it
+        at another moment, and neither makes it astray."""
+        physics = self.physics
+        n = physics.count
+        reached = max(1, int(np.searchsorted(own.lengths, physics.length, side="right")))
+        off = np.linalg.norm(own.nodes[:reached, :n] - physics.pos[:n], axis=2)  # nan: not grown yet then
+        nearest = np.min(np.where(np.isnan(off), np.inf, off), axis=0)
+        astray = np.flatnonzero(nearest > _OFF_WAY)
+        if not len(astray):
+            return None
+        on_way = np.flatnonzero(nearest[: astray[0]] <= _ON_WAY)
+        length = max(float(on_way[-1] if len(on_way) else 0) * physics.ds, own.start_length)
+        return length if physics.length - length >= _REWAY_MIN else None
+
+    def _resume_index(self, begin_lengths: dict[int, float], length: float, tip: np.ndarray, heading: np.ndarray) -> int:
+        """The plan step to take over at, for a body of `length` whose tip is at `tip` (see the module's doc)."""
         under_way = [i for i, step in enumerate(self.plan)
-                     if isinstance(step, GrowUntil) and begin_lengths.get(i, np.inf) <= physics.length + _RESUME_SLACK]
+                     if isinstance(step, GrowUntil) and begin_lengths.get(i, np.inf) <= length + _RESUME_SLACK]
         if not under_way:
             return 0
         start = under_way[-1]
         while start > 0 and isinstance(self.plan[start - 1], (Aim, Bend)):
             start -= 1
-        tip, heading = physics.tip(), physics.tip_heading()
         while isinstance(aim := self.plan[start], Aim) and aim.at is not None and (aim.at - tip) @ heading < 0:
             start += 1
         return start
@@ -266,6 +313,18 @@ class ScriptedExpert:
             self._goal = self._clip(step.joint, step.angle)
         elif isinstance(step, Aim):
             self._goal = self._clip(step.joint, self.physics.q[step.joint] + self._aim_correction(step))
+
+    def _rejoin(self, joints: np.ndarray) -> None:
+        """After a way back: joints in the tube take their angles at once (nothing of the body moves), the
+        others turn there as bends before the plan goes on."""
+        physics = self.physics
+        bends = []
+        for j, spec in enumerate(physics.model.joints):
+            if physics.length < spec.s + _CLEAR_OF_TUBE:
+                self.targets[j] = joints[j]
+            elif abs(joints[j] - physics.q[j]) > _AIM_TOLERANCE:
+                bends.append(Bend(joint=j, angle=float(joints[j])))
+        self.agenda[self.index + 1 : self.index + 1] = bends
 
     def _next(self) -> None:
         self.index += 1
@@ -392,13 +451,45 @@ class ScriptedExpert:
         return physics.odometer_length + max(0.0, speed / physics.config.spool_gain - max(waiting, 0.0))
 
 
-def _plan_lengths(robot) -> dict[int, float]:
-    """Run the expert on `robot` (a fresh episode) to its end; the body length at which each plan step began."""
+@dataclass
+class _OwnRun:
+    """The expert's own run of an episode: the body length at which each plan step began, and its body
+    (centreline nodes) and joint angles when it first reached each length."""
+
+    begin_lengths: dict[int, float]
+    lengths: np.ndarray  # (S,) increasing
+    nodes: np.ndarray  # (S, max nodes, 3), nan beyond the body's end
+    joints: np.ndarray  # (S, joints)
+
+    @property
+    def start_length(self) -> float:
+        return float(self.lengths[0])
+
+    def joints_at(self, length: float) -> np.ndarray:
+        """The joint angles when the own run's body first was at least `length` long (its last if never)."""
+        return self.joints[min(int(np.searchsorted(self.lengths, length)), len(self.lengths) - 1)]
+
+
+def _own_run(robot) -> _OwnRun:
+    """Run the expert on `robot` (a fresh episode) to its end, keeping what a takeover compares with."""
     expert = ScriptedExpert(robot)
+    physics = robot.physics
+    lengths, bodies, joints = [], [], []
+
+    def keep() -> None:
+        lengths.append(physics.length)
+        body = np.full((physics.max_nodes, 3), np.nan)
+        body[: physics.count] = physics.pos[: physics.count]
+        bodies.append(body)
+        joints.append(physics.q.copy())
+
+    keep()
     while not robot.task_status().done:
         robot.command(expert.act())
         robot.wait_until(robot.now() + 1.0 / CONTROL_HZ)
-    return expert.begin_lengths
+        if physics.length > lengths[-1] + physics.ds / 2:
+            keep()
+    return _OwnRun(expert.begin_lengths, np.array(lengths), np.stack(bodies), np.stack(joints))
 
 
 def _toward(value: float, goal: float, step: float) -> float:

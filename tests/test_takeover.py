@@ -19,7 +19,7 @@ from panovine.policy.evaluation import ReplayController
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
 from panovine.robot import PositionAction
-from panovine.sim.expert import Aim, Bend, GrowUntil, ScriptedExpert
+from panovine.sim.expert import Aim, Bend, GrowUntil, Retract, ScriptedExpert
 from panovine.sim.robot import SimRobot
 from panovine.sim.scenes import write_scene_with_time_limit
 from policy_support import TINY_MODEL, TINY_TRAINING
@@ -274,6 +274,7 @@ def test_a_course_takeover_resumes_the_plan_at_the_turn_that_led_into_the_growth
         while isinstance(plan[first - 1], (Aim, Bend)):
             first -= 1
         assert resumed.index == first < steps[n - 1]
+        assert resumed.step is resumed.plan[first]  # on the expert's own way: no retraction first
     assert ScriptedExpert(SimRobot("course", seed=3, render=False), resume=True).index == 0  # at the start: from the start
 
 
@@ -289,3 +290,28 @@ def test_a_course_takeover_corrects_a_short_turn_the_policy_made():
         result = run_takeover(robot, ReplayController(short, 15.0, 0.2), at_s=aim_starts / 15 + 4)
     assert result.status.success, result.status
     assert result.actions[:, 3].min() < np.deg2rad(-30)
+
+
+def test_a_course_takeover_of_a_body_gone_astray_retracts_to_where_it_left_the_way_and_finishes():
+    """The policy grows straight on where the expert stops and turns into the branch: 0.75 m of body runs
+    on towards the dead end. Turning there swings that body into the corridor's wall, and growing on
+    from its length ends in the dead end; the expert retracts to the turn first and finishes."""
+    _, actions, _ = expert_run(seed=3)
+    vectors = np.stack([a.vector() for a in actions])
+    turn = int(np.argmax(np.abs(vectors[:, 1]) > np.deg2rad(5)))
+    straight_on = vectors[: turn + 45].copy()
+    straight_on[turn:, 1] = 0.0
+    straight_on[turn:, 0] = straight_on[turn, 0] + 0.06 / 15 * np.arange(len(straight_on) - turn)
+    with SimRobot("course", seed=3, render=False) as robot:
+        for action in straight_on:
+            robot.command(PositionAction.from_vector(action))
+            robot.wait_until(robot.now() + 1 / 15)
+        astray = robot.physics.length
+        resumed = ScriptedExpert(robot, resume=True)
+        assert isinstance(resumed.step, Retract)
+        way_back = astray - resumed.step.length
+        assert abs(way_back - straight_on[turn, 0]) < 0.15  # back to about where the turn was due
+        result = run_takeover(robot, ReplayController(np.zeros((0, 7), np.float32), 15.0, 0.2), at_s=0.0)
+    assert result.status.success, result.status
+    assert result.actions[:, 0].min() < way_back + 0.05  # it did retract
+    assert result.actions[:, 1].min() < np.deg2rad(-40)  # and turned into the branch
