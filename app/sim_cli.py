@@ -74,7 +74,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     collect.add_argument("--workers", type=positive_int_arg, default=1, help="parallel processes (default 1)")
     collect.add_argument("--takeover", type=Path, default=None, metavar="CHECKPOINT",
                          help="correction data: this policy drives each episode first and the expert takes over from "
-                              "where it left the robot; only the expert's part is recorded")
+                              "where it left the robot (retracting first to where a body gone astray left its way); "
+                              "only the expert's part is recorded")
     handover = collect.add_mutually_exclusive_group()
     handover.add_argument("--takeover-within", type=positive_number, default=None, metavar="SECONDS",
                           help=f"with --takeover: the handover comes at a time drawn per seed in [0, SECONDS) "

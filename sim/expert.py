@@ -74,6 +74,7 @@ _RESUME_SLACK = 0.05  # m: a takeover at a length this short of a step's counts 
 _OFF_WAY = 0.2  # m a body point may lie from the expert's own body at that length before the body counts as astray
 _ON_WAY = 0.08  # m: a body point this close to the expert's still lies on its way (where a retraction stops)
 _REWAY_MIN = 0.1  # m: a shorter retraction than this is not worth it (the plan's aims correct that much)
+_RETRACTED_WITHIN = 0.01  # m: a retraction this close to its length is done (the spool closes in on its target)
 
 
 @dataclass(frozen=True)
@@ -208,6 +209,7 @@ class ScriptedExpert:
         self._aspect = robot.image_size[0] / robot.image_size[1]  # what the views frame
         self._step_started: float | None = None
         self._step_length = 0.0
+        self._retract_to = 0.0  # spool target of a retraction under way
         self._corrections = 0
         self._stalled_since: float | None = None
         self._goal = 0.0  # where the current aim or bend turns its joint to
@@ -233,12 +235,12 @@ class ScriptedExpert:
                 self._begin(step)
             if isinstance(step, Retract):
                 allowed = _STEP_TIMEOUT + step.length / physics.config.retract_speed
-                if self._step_length - physics.length >= step.length or physics.t - self._step_started > allowed:
+                if self._step_length - physics.length >= step.length - _RETRACTED_WITHIN or physics.t - self._step_started > allowed:
                     if step.joints is not None:
                         self._rejoin(step.joints)
                     self._next()
                     continue
-                length = physics.odometer_length - step.length
+                length = self._retract_to
                 break
             if isinstance(step, GrowUntil):
                 if self._grown_enough(step):
@@ -307,6 +309,8 @@ class ScriptedExpert:
             self.begin_lengths.setdefault(plan_index, self.physics.length)
         self._step_started = self.physics.t
         self._step_length = self.physics.length
+        if isinstance(step, Retract):  # one spool target for the whole way back, as an operator would set it
+            self._retract_to = max(self.physics.odometer_length - step.length, 0.0)
         self._corrections = 0
         self._stalled_since = None
         if isinstance(step, Bend):

@@ -310,8 +310,13 @@ def test_a_course_takeover_of_a_body_gone_astray_retracts_to_where_it_left_the_w
         resumed = ScriptedExpert(robot, resume=True)
         assert isinstance(resumed.step, Retract)
         way_back = astray - resumed.step.length
+        spool = robot.physics.odometer_length
         assert abs(way_back - straight_on[turn, 0]) < 0.15  # back to about where the turn was due
         result = run_takeover(robot, ReplayController(np.zeros((0, 7), np.float32), 15.0, 0.2), at_s=0.0)
     assert result.status.success, result.status
-    assert result.actions[:, 0].min() < way_back + 0.05  # it did retract
+    # The way back is one spool target, held until the body is back: what is recorded is what an operator sets.
+    retracting = result.actions[: int(np.argmax(result.actions[:, 0] > result.actions[0, 0] + 1e-6))]
+    assert len(retracting) > 15 and np.allclose(retracting[:, 0], retracting[0, 0], atol=1e-4)
+    assert retracting[0, 0] == pytest.approx(spool - (astray - way_back), abs=1e-4)
+    assert result.actions[:, 0].min() >= retracting[0, 0] - 1e-4
     assert result.actions[:, 1].min() < np.deg2rad(-40)  # and turned into the branch
