@@ -30,16 +30,22 @@ the aims and bends that led into it, carried out again from the actual state: a 
 short is corrected, one it made right costs a moment. Aims at points already behind the tip are skipped
 (nothing behind can be aimed at). Body length, not where the tip is: turning a joint swings the whole
 body beyond it, so the tip leaves the region it stopped in.
-A body that has left the expert's way cannot go on from its length: a turn made too early, too far or
-the wrong way has put everything beyond it somewhere the rest of the plan does not fit (into the gap,
+A body that has left the expert's way often cannot go on from its length: a turn made too early, too far
+or the wrong way has put everything beyond it somewhere the rest of the plan does not fit (into the gap,
 along a wall, past the post on its wrong side). So the replica also keeps its body as it was each time
 it first reached a new length, and each point of the body, from the base out, is compared with the same
 material point of those replica bodies (from the one that had just grown it to the one as long as the
-body now: a turn made a little earlier or later swings it at another moment, not elsewhere). From the
-first point more than `_OFF_WAY` from all of them, the expert goes back: it retracts (the tip inverts
-back along the body's own path) to the last point before it that lay within `_ON_WAY`, turns the joints
-to the replica's angles at that length, and resumes the plan there: what an operator does with a vine
-that went astray, since everting material cannot be steered back from its end.
+body now: a turn made a little earlier or later swings it at another moment, not elsewhere). The ways
+back retract (the tip inverts back along the body's own path) to the last point within `_ON_WAY` before
+the first point more than `_OFF_WAY` from all of them (where the body went astray), or more than
+`_ON_WAY` (where it began to deviate at all), turn the joints to the replica's angles at that length and
+resume the plan there: what an operator does with a vine that went astray, since everting material
+cannot be steered back from its end. Position alone does not say whether a body can go on, though: a
+turn a few degrees short moves a long body's far end more than `_OFF_WAY` and the plan's next aims still
+correct it, while retracting metres would not fit into the time left. So the expert tries its ways on
+on copies of the episode as it is (`SimRobot.replica(present=True)`, unrendered, a few seconds each), not
+retracting first, then the shorter way back, and takes the first that finishes; if none does, the way
+back from where the body went astray.
 """
 
 from __future__ import annotations
@@ -215,10 +221,12 @@ class ScriptedExpert:
         self._goal = 0.0  # where the current aim or bend turns its joint to
         self._last_call: float | None = None
         self._dt = 1.0 / CONTROL_HZ  # s since the previous call
+        self.ways_tried: list[tuple[float | None, bool]] = []  # a takeover's trials: (length retracted to, finished)
+        self.astray_back_to: float | None = None  # a takeover: where the body left the expert's way, if it did
         if resume and any(isinstance(step, GrowUntil) for step in self.plan):  # else it starts at the start anyway
             with robot.replica() as replica:
                 own = _own_run(replica)
-            self._take_over(own)
+            self._take_over(own, self._choose_way_on(own))
 
     @property
     def step(self) -> Step | Retract | None:
@@ -262,33 +270,59 @@ class ScriptedExpert:
             break
         return PositionAction(base_length=length, joint_angles=self.targets.astype(np.float32))
 
-    def _take_over(self, own: "_OwnRun") -> None:
-        """Where in the plan a takeover starts, and the retraction before it if the body went astray."""
+    def _take_over(self, own: "_OwnRun", retract_to: float | None) -> None:
+        """Start a takeover: retract to the body length `retract_to` (None: not at all), then the plan from there."""
         physics = self.physics
-        length = self._way_back(own)
-        if length is None:
+        if retract_to is None:
             self.index = self._resume_index(own.begin_lengths, physics.length, physics.tip(), physics.tip_heading())
             return
-        tip, frame = physics.point_at(length)
-        self.index = self._resume_index(own.begin_lengths, length, tip, frame[:, 0])
-        self.agenda.insert(self.index, Retract(physics.length - length, joints=own.joints_at(length)))
+        tip, frame = physics.point_at(retract_to)
+        self.index = self._resume_index(own.begin_lengths, retract_to, tip, frame[:, 0])
+        self.agenda.insert(self.index, Retract(physics.length - retract_to, joints=own.joints_at(retract_to)))
 
-    def _way_back(self, own: "_OwnRun") -> float | None:
-        """The body length to retract to, where the body went astray from the expert's own (None: it did not).
-        Each point of the body is compared with the same material point of the own run's body at every
-        length from that point's to the present one: later turns swing it, an early or late turn swings it
-        at another moment, and neither makes it astray."""
+    def _choose_way_on(self, own: "_OwnRun") -> float | None:
+        """How far a takeover retracts first. The ways on (see `_ways_on`) are tried in turn on a copy of the
+        episode as it is now, the shortest way back first, and the first that finishes is taken: a body off the
+        expert's way by its far end (a turn a few degrees off, far behind) often still finishes from where it
+        is, and retracting metres for it would not fit into the time left. If none finishes, the way back from
+        where the body went astray (`_OFF_WAY`), else none."""
+        ways, self.astray_back_to = self._ways_on(own)
+        if ways == [None]:
+            return None
+        for way in ways:
+            with self.robot.replica(present=True) as twin:
+                trial = ScriptedExpert(twin)
+                trial._take_over(own, way)
+                finished = _drive_to_end(twin, trial, observe=True).success
+            self.ways_tried.append((way, finished))
+            if finished:
+                return way
+        return self.astray_back_to
+
+    def _ways_on(self, own: "_OwnRun") -> tuple[list[float | None], float | None]:
+        """The body lengths a takeover may retract to, shortest way back first (None: not retracting),
+        and among them the one back to where the body went astray (more than `_OFF_WAY` from the expert's
+        own body; None if it did not). Each point of the body is compared with the same material point of
+        the own run's body at every length from that point's to the present one: later turns swing it,
+        an early or late turn swings it at another moment, and neither makes it astray. The ways back
+        lead to the last point within `_ON_WAY` before the first point farther than `_OFF_WAY`, or than
+        `_ON_WAY` (the whole deviation undone)."""
         physics = self.physics
         n = physics.count
         reached = max(1, int(np.searchsorted(own.lengths, physics.length, side="right")))
         off = np.linalg.norm(own.nodes[:reached, :n] - physics.pos[:n], axis=2)  # nan: not grown yet then
         nearest = np.min(np.where(np.isnan(off), np.inf, off), axis=0)
-        astray = np.flatnonzero(nearest > _OFF_WAY)
-        if not len(astray):
-            return None
-        on_way = np.flatnonzero(nearest[: astray[0]] <= _ON_WAY)
-        length = max(float(on_way[-1] if len(on_way) else 0) * physics.ds, own.start_length)
-        return length if physics.length - length >= _REWAY_MIN else None
+        back_to = []
+        for tolerance in (_OFF_WAY, _ON_WAY):
+            beyond = np.flatnonzero(nearest > tolerance)
+            if not len(beyond):
+                back_to.append(None)
+                continue
+            on_way = np.flatnonzero(nearest[: beyond[0]] <= _ON_WAY)
+            length = max(float(on_way[-1] if len(on_way) else 0) * physics.ds, own.start_length)
+            back_to.append(length if physics.length - length >= _REWAY_MIN else None)
+        ways = [None] + sorted({way for way in back_to if way is not None}, reverse=True)
+        return ways, back_to[0]
 
     def _resume_index(self, begin_lengths: dict[int, float], length: float, tip: np.ndarray, heading: np.ndarray) -> int:
         """The plan step to take over at, for a body of `length` whose tip is at `tip` (see the module's doc)."""
@@ -487,13 +521,27 @@ def _own_run(robot) -> _OwnRun:
         bodies.append(body)
         joints.append(physics.q.copy())
 
-    keep()
-    while not robot.task_status().done:
-        robot.command(expert.act())
-        robot.wait_until(robot.now() + 1.0 / CONTROL_HZ)
+    def keep_if_longer() -> None:
         if physics.length > lengths[-1] + physics.ds / 2:
             keep()
+
+    keep()
+    _drive_to_end(robot, expert, on_step=keep_if_longer)
     return _OwnRun(expert.begin_lengths, np.array(lengths), np.stack(bodies), np.stack(joints))
+
+
+def _drive_to_end(robot, expert: ScriptedExpert, observe: bool = False, on_step=None):
+    """`expert` drives `robot` (unrendered) until the task's verdict, which it returns. With `observe`, every
+    step observes the robot as a recording does (observing draws sensor noise), so that a copy of an
+    episode goes on exactly as the recorded episode will."""
+    while not robot.task_status().done:
+        if observe:
+            robot.observe()
+        robot.command(expert.act())
+        robot.wait_until(robot.now() + 1.0 / CONTROL_HZ)
+        if on_step is not None:
+            on_step()
+    return robot.task_status()
 
 
 def _toward(value: float, goal: float, step: float) -> float:

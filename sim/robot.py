@@ -106,9 +106,13 @@ class SimRobot(Robot):
         self._status = judge(self.scene, self.physics)
         self._closed = False
 
-    def replica(self) -> "SimRobot":
-        """The same episode from its start (scene, robot and noise from the same seed), without rendering."""
-        return SimRobot(**self._episode_args, render=False)
+    def replica(self, present: bool = False) -> "SimRobot":
+        """The same episode without rendering: from its start (scene, robot and noise from the same seed),
+        or with `present` as it is now, to go on from here exactly as this one would."""
+        twin = SimRobot(**self._episode_args, render=False)
+        if present:
+            twin.restore(self.snapshot())
+        return twin
 
     def snapshot(self) -> SimSnapshot:
         """The episode's state now, to come back to with `restore`."""

@@ -182,6 +182,19 @@ def test_a_restored_snapshot_goes_on_exactly_as_the_episode_did_and_can_be_resto
                 assert length_a == length_b and done_a == done_b  # the noise to come is restored too
 
 
+def test_a_replica_of_the_present_goes_on_exactly_as_the_episode_does_and_leaves_it_alone():
+    actions = wrong_turn(150)
+    with SimRobot(task="course", seed=5, image_size=(16, 16), render=True, render_backend="numpy") as robot:
+        drive(robot, actions[:60])
+        with robot.replica(present=True) as twin:
+            assert not twin.render_enabled and twin.now() == robot.now()
+            ahead = drive(twin, actions[60:])  # first, all of it: sharing anything with the robot would show
+        for (pos_a, q_a, length_a, done_a), (pos_b, q_b, length_b, done_b) in zip(ahead, drive(robot, actions[60:])):
+            np.testing.assert_array_equal(pos_a, pos_b)
+            np.testing.assert_array_equal(q_a, q_b)
+            assert length_a == length_b and done_a == done_b
+
+
 def test_a_restored_snapshot_takes_the_verdict_back():
     scene = write_scene_with_time_limit("reach", 2, Path(tempfile.mkdtemp()))
     with SimRobot(task=str(scene), seed=0, image_size=(16, 16), render=False) as robot:
@@ -320,3 +333,30 @@ def test_a_course_takeover_of_a_body_gone_astray_retracts_to_where_it_left_the_w
     assert retracting[0, 0] == pytest.approx(spool - (astray - way_back), abs=1e-4)
     assert result.actions[:, 0].min() >= retracting[0, 0] - 1e-4
     assert result.actions[:, 1].min() < np.deg2rad(-40)  # and turned into the branch
+
+
+@pytest.mark.parametrize("off_deg, retracts", [(-4, False), (-8, True)])
+def test_a_course_takeover_tries_the_shortest_way_on_first_and_takes_the_first_that_finishes(off_deg, retracts):
+    """Joint 3's turn on the slope made a few degrees short: 60 s later the body's far end lies more than
+    0.2 m from the expert's, so by position alone it went astray, metres back. 4 degrees short it still
+    finishes from where it is, and the expert goes on without retracting; 8 degrees short it does not, and
+    the expert takes the way back (each tried first on a copy of the episode as it is)."""
+    _, actions, _ = expert_run(seed=3)
+    vectors = np.stack([a.vector() for a in actions])[: 60 * 15]
+    turn = int(np.argmax(np.abs(vectors[:, 3]) > np.deg2rad(5)))
+    vectors[turn:, 3] += np.deg2rad(off_deg) * np.sign(vectors[turn:, 3])
+    with SimRobot("course", seed=3, render=False) as robot:
+        for action in vectors:
+            robot.command(PositionAction.from_vector(action))
+            robot.wait_until(robot.now() + 1 / 15)
+        assert not robot.task_status().done
+        resumed = ScriptedExpert(robot, resume=True)
+        assert robot.physics.length - resumed.astray_back_to > 1.0  # astray by position, metres back
+        tried = [finished for _, finished in resumed.ways_tried]
+        assert resumed.ways_tried[0][0] is None  # not retracting is tried first
+        assert tried == ([False, True] if retracts else [True])
+        assert isinstance(resumed.step, Retract) == retracts
+        if retracts:
+            assert robot.physics.length - resumed.step.length == pytest.approx(resumed.ways_tried[1][0])
+        result = run_takeover(robot, ReplayController(np.zeros((0, 7), np.float32), 15.0, 0.2), at_s=0.0)
+    assert result.status.success, result.status
