@@ -8,6 +8,9 @@ A plan is a list of steps, carried out in order:
   through POINT (computed from where the body actually is), wait until the joint has settled, and
   correct once more if backlash or a blocked body left it off; `aim: {joint: J, heading_deg: H}`
   does the same for a direction of the tip in the horizontal plane (degrees from +x towards +y);
+  with `grow: G` (0 < G <= 1) it does not stop: it grows on at G of the cruise feed and aims again from
+  where the body is at every step, until the tip's path passes through the point (a turn made while
+  growing, as an operator steers a vine);
 - `bend: {joint: J, angle_deg: A}`: stop growing and move joint J to A (a pitch lift, say); a joint
   the scene blocks is left where it stopped;
 - `track: {role: R}`: grow until the task ends, and steer only on what the cameras show: while an
@@ -98,6 +101,7 @@ class Aim:
     at: np.ndarray | None = None  # a point the tip's path must pass through
     heading: np.ndarray | None = None  # or a horizontal direction for the tip
     rate: float = np.deg2rad(TURN_RATE_DEG)  # rad/s
+    grow: float = 0.0  # share of the cruise feed while turning; 0: stop for the turn
 
 
 @dataclass(frozen=True)
@@ -172,13 +176,14 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
             if step.has("at") == step.has("heading_deg"):
                 raise step.error(None, "give exactly one of at, heading_deg")
             turn_rate = rate(step, TURN_RATE_DEG)
+            grow = float(step.number("grow", 0.0, minimum=0.0, maximum=1.0))
             if step.has("at"):
-                steps.append(Aim(joint=j, at=placed(step, "at"), rate=turn_rate))
+                steps.append(Aim(joint=j, at=placed(step, "at"), rate=turn_rate, grow=grow))
             else:
                 angle = np.deg2rad(step.number("heading_deg"))
                 direction = np.array([np.cos(angle), np.sin(angle), 0.0])
                 placement = Placement.read(step, spec.choices, spec.offsets)
-                steps.append(Aim(joint=j, heading=scene.transform.direction(direction, placement), rate=turn_rate))
+                steps.append(Aim(joint=j, heading=scene.transform.direction(direction, placement), rate=turn_rate, grow=grow))
         elif kinds[0] == "bend":
             angle = float(np.deg2rad(step.number("angle_deg")))
             steps.append(Bend(joint=joint(step, None), angle=angle, rate=rate(step, TURN_RATE_DEG)))
@@ -267,6 +272,8 @@ class ScriptedExpert:
             if self._steer(step):
                 self._next()
                 continue
+            if isinstance(step, Aim) and step.grow:
+                length = physics.odometer_length + step.grow * (self._feed() - physics.odometer_length)
             break
         return PositionAction(base_length=length, joint_angles=self.targets.astype(np.float32))
 
@@ -401,6 +408,8 @@ class ScriptedExpert:
         """Drive the step's joint; True once it is done."""
         physics = self.physics
         j = step.joint
+        if isinstance(step, Aim) and step.grow:
+            return self._steer_growing(step)
         if self.targets[j] != self._goal:
             self.targets[j] = _toward(self.targets[j], self._goal, step.rate * self._dt)
             self._step_started = physics.t  # settling and its timeout count from the end of the turn
@@ -419,6 +428,17 @@ class ScriptedExpert:
         self._goal = self._clip(j, self.targets[j] + error)
         self._step_started = physics.t
         return False
+
+    def _steer_growing(self, step: Aim) -> bool:
+        """An aim made while growing: the joint's goal is aimed again at every step, from where the body
+        is now; done once the tip's path passes through the point (or after the time a whole turn takes,
+        for a joint the scene blocks)."""
+        physics = self.physics
+        error = self._aim_correction(step)
+        self._goal = self._clip(step.joint, physics.q[step.joint] + error)
+        self.targets[step.joint] = _toward(self.targets[step.joint], self._goal, step.rate * self._dt)
+        allowed = _STEP_TIMEOUT + physics.model.joints[step.joint].limit * 2 / step.rate
+        return abs(error) <= _AIM_TOLERANCE or physics.t - self._step_started > allowed
 
     def _track(self, step: Track) -> float:
         """One step of a `track`: the spool target, after turning towards what is in view."""

@@ -102,3 +102,29 @@ def test_open_loop_replay_mostly_fails_on_other_seeds():
     assert all(r.status.failure in ("missed", "fell_short", "stuck", "timeout") for r in results if not r.status.success)
     # ... while replaying it in its own episode reproduces the success exactly (determinism).
     assert replay(SimRobot("reach", seed=0, render=False), source.actions).status.success
+
+
+@pytest.mark.parametrize("grow", [0.0, 0.3])
+def test_an_aim_stops_for_its_turn_or_with_grow_turns_while_growing(tmp_path, grow):
+    target = [3.0, 1.2, 0.08]
+    scene = {
+        "name": "open", "time_limit": 120, "stuck_seconds": 3, "base": {"position": [0, 0]},
+        "initial_length": [1.1, 1.1],
+        "elements": [{"name": "floor", "shape": "box", "center": [0, 0, -0.05], "half": [5, 5, 0.05], "color": [0.5, 0.5, 0.5]}],
+        "success": {"tip_in": {"center": target, "half": [0.15, 0.15, 0.2]}},
+        "expert": {"steps": [{"grow_until": {"length": 1.3}}, {"aim": {"joint": 0, "at": target, "grow": grow}},
+                             {"grow_until": {"done": True}}]},
+    }
+    path = tmp_path / "open.yaml"
+    path.write_text(yaml.safe_dump(scene))
+    robot = SimRobot(str(path), seed=1, render=False)
+    lengths = []
+    result = run_expert(robot, on_step=lambda obs, action: lengths.append(robot.physics.length))
+    assert result.status.success, result.status  # the tip's path passes through the point
+    turning = np.flatnonzero(np.abs(np.diff(result.actions[:, 1])) > 1e-6)
+    assert len(turning) > 15  # a turn spread over many steps
+    grown = lengths[turning[-1]] - lengths[turning[0]]
+    if grow:
+        assert grown > 0.05  # it grows on through the turn
+    else:
+        assert grown < 0.02  # it stops for the turn
