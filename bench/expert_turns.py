@@ -1,11 +1,11 @@
-"""How the scripted expert turns: standing still (the scene as it is) against the same plan with every
-`aim` made while growing (`grow: G`), on the same seeds.
+"""How the scripted expert turns: every `aim` of a scene's plan made standing still (`grow: 0`, the
+baseline) against every aim made while growing (`grow: G`), on the same seeds.
 
     python bench/expert_turns.py [--task course] [--grow 0.3] [--seeds 6]
 
 For each variant, the expert's success over the seeds and, per episode (15 Hz actions, no rendering):
 its length, the time some joint target moves (turning), and how much of that the spool stands
-(commanded length not rising) or grows. The baseline is the scene as shipped.
+(commanded length not rising) or grows.
 The last line printed is one JSON object with every figure.
 """
 
@@ -29,8 +29,8 @@ MOVING_RAD = 1e-6  # a joint target that changed between two actions
 GROWING_M = 1e-4  # a spool target that rose between two actions
 
 
-def with_growing_aims(task: str, grow: float, directory: Path) -> Path:
-    """A copy of scene `task` whose every aim turns while growing at `grow` of the cruise feed."""
+def with_aims_growing(task: str, grow: float, directory: Path) -> Path:
+    """A copy of scene `task` whose every aim turns while growing at `grow` of the cruise feed (0: standing)."""
     spec = plain(read_yaml(scene_path(task)).data)
     for step in spec["expert"]["steps"]:
         if "aim" in step:
@@ -70,8 +70,8 @@ def main() -> None:
     seeds = range(args.seeds)
     with tempfile.TemporaryDirectory() as tmp:
         figures = {"task": args.task, "grow": args.grow,
-                   "standing": turning(args.task, seeds),
-                   "growing": turning(str(with_growing_aims(args.task, args.grow, Path(tmp))), seeds)}
+                   "standing": turning(str(with_aims_growing(args.task, 0.0, Path(tmp))), seeds),
+                   "growing": turning(str(with_aims_growing(args.task, args.grow, Path(tmp))), seeds)}
     for name in ("standing", "growing"):
         f = figures[name]
         print(f"{name:9s}: {f['successes']}/{f['episodes']} succeeded; episode {f['episode_s']:.1f} s, turning "

@@ -1,4 +1,4 @@
-"""bench/expert_turns.py: the growing-aims variant of a scene is the same plan with every aim growing."""
+"""bench/expert_turns.py: its two variants of a scene are the same plan, every aim standing or growing."""
 
 from __future__ import annotations
 
@@ -18,14 +18,14 @@ def load_bench():
     return module
 
 
-def test_the_growing_variant_changes_every_aim_and_nothing_else(tmp_path):
-    variant = load_bench().with_growing_aims("course", 0.3, tmp_path)
-    shipped = ScriptedExpert(SimRobot("course", seed=2, render=False)).plan
-    growing = ScriptedExpert(SimRobot(str(variant), seed=2, render=False)).plan
-    assert len(growing) == len(shipped) and sum(isinstance(s, Aim) for s in shipped) >= 3
-    for before, after in zip(shipped, growing):
-        if isinstance(before, Aim):
-            assert before.grow == 0.0 and after.grow == 0.3
-            assert repr(after).replace("grow=0.3", "grow=0.0") == repr(before)
+def test_the_variants_differ_in_every_aims_growth_and_nothing_else(tmp_path):
+    bench = load_bench()
+    standing, growing = (ScriptedExpert(SimRobot(str(bench.with_aims_growing("course", grow, tmp_path)), seed=2, render=False)).plan
+                         for grow in (0.0, 0.3))
+    assert len(growing) == len(standing) and sum(isinstance(step, Aim) for step in standing) >= 3
+    for still, moving in zip(standing, growing):
+        if isinstance(still, Aim):
+            assert still.grow == 0.0 and moving.grow == 0.3
+            assert repr(moving).replace("grow=0.3", "grow=0.0") == repr(still)
         else:
-            assert repr(after) == repr(before)
+            assert repr(moving) == repr(still)
