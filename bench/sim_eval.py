@@ -61,9 +61,10 @@ SCHEDULE_EPOCHS = 100
 TAKEOVER = {"course": (60, 60.0), "reach": (120, 10.0)}
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 # On top of OURS per task. Course: the last two proprioception steps; with the latest alone the policy
-# never stops growing for the first turn (wrong branch 14/20): the stop is a change of mode at the same
-# state, and two steps show the mode. (The auxiliary head's belief as a token, `model.aux_token`, is
-# not here: with independent noise per rollout it scored 4/40 against 6/40 without; policy/README.)
+# never stopped growing for the first turn (wrong branch 14/20, when the expert stood for its turns):
+# the stop is a change of mode at the same state, and two steps show the mode. (The auxiliary head's
+# belief as a token, `model.aux_token`, is not here: with independent noise per rollout it scored 4/40
+# against 6/40 without; policy/README.)
 OURS_FOR_TASK = {"course": ("model.proprio_history=2",), "reach": ()}
 RESULTS = Path(__file__).parent / "results"
 

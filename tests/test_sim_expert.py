@@ -64,9 +64,11 @@ def test_expert_grows_mostly_and_turns_at_an_operators_rate():
     onsets = np.count_nonzero(moving[1:] & ~moving[:-1]) + int(moving[0])
     assert 5 <= onsets <= 25
     assert change.max() <= np.deg2rad(TURN_RATE_DEG) / CONTROL_HZ + 1e-6
-    assert moving.mean() < 0.25
+    assert moving.mean() < 0.35
     growing = np.diff(actions[:, 0]) > 1e-4
     assert growing.mean() > 0.6
+    # the course's aims turn while growing, as an operator steers a vine; only its bends stand
+    assert np.count_nonzero(moving & growing) > 2 * np.count_nonzero(moving & ~growing)
     # and the expert never buckles the base by feeding faster than the tip can grow
     assert robot.physics.buckles == 0
 

@@ -306,7 +306,7 @@ def test_a_course_takeover_corrects_a_short_turn_the_policy_made():
 
 
 def test_a_course_takeover_of_a_body_gone_astray_retracts_to_where_it_left_the_way_and_finishes():
-    """The policy grows straight on where the expert stops and turns into the branch: 0.75 m of body runs
+    """The policy grows straight on where the expert turns into the branch: 0.75 m of body runs
     on towards the dead end. Turning there swings that body into the corridor's wall, and growing on
     from its length ends in the dead end; the expert retracts to the turn first and finishes."""
     _, actions, _ = expert_run(seed=3)

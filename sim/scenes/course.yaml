@@ -66,20 +66,23 @@ failures:
     knocked: obstacle
 
 # The privileged expert's plan (panovine.sim.expert): grow, and steer only where the course needs it,
-# aiming from the body's actual state each time.
+# aiming from the body's actual state each time. Aims turn while growing at 0.3 of the feed, as an
+# operator steers a vine: a policy learned from such turns gets further along the course than one
+# learned from turns made standing (policy/README); at 1.0 the body outruns its turns and misses the
+# branch or stalls.
 expert:
   steps:
     - grow_until: {tip_in: {center: [1.65, 0.0, 0.08], half: [0.1, 0.3, 0.2]}}
-    - aim: {joint: 0, at: [1.6, -1.0, 0.08]}
+    - aim: {joint: 0, at: [1.6, -1.0, 0.08], grow: 0.3}
     - grow_until: {length: 2.2}
-    - aim: {joint: 2, at: [1.42, -2.1, 0.45]}
+    - aim: {joint: 2, at: [1.42, -2.1, 0.45], grow: 0.3}
     - grow_until: {tip_in: {center: [1.4, -1.950, 0.6], half: [0.4, 0.05, 0.3]}}
-    - aim: {joint: 4, at: [1.27, -3.0, 0.55], varies_with: end_side, offset: [far, obstacle]}
+    - aim: {joint: 4, at: [1.27, -3.0, 0.55], varies_with: end_side, offset: [far, obstacle], grow: 0.3}
     - bend: {joint: 5, angle_deg: 22}
     - grow_until: {tip_in: {center: [1.4, -2.6, 0.9], half: [1.0, 0.15, 0.4], offset: far}}
     - bend: {joint: 5, angle_deg: 6}
     - grow_until: {length_grown: 0.1}
-    - aim: {joint: 4, at: [1.27, -3.0, 0.55], varies_with: end_side, offset: [far, obstacle]}
+    - aim: {joint: 4, at: [1.27, -3.0, 0.55], varies_with: end_side, offset: [far, obstacle], grow: 0.3}
     - grow_until: {tip_in: {center: [1.4, -3.0, 0.55], half: [1.0, 0.06, 0.3], varies_with: end_side, offset: far}}
-    - aim: {joint: 4, heading_deg: -125, varies_with: end_side}
+    - aim: {joint: 4, heading_deg: -125, varies_with: end_side, grow: 0.3}
     - grow_until: {done: true}
