@@ -17,13 +17,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from panovine.app.rollouts import run_expert
-from panovine.config_file import plain, read_yaml
 from panovine.robot import CONTROL_HZ
 from panovine.sim.robot import SimRobot
-from panovine.sim.scenes import scene_path
+from panovine.sim.scenes import write_scene_variant
 
 MOVING_RAD = 1e-6  # a joint target that changed between two actions
 GROWING_M = 1e-4  # a spool target that rose between two actions
@@ -31,13 +29,11 @@ GROWING_M = 1e-4  # a spool target that rose between two actions
 
 def with_aims_growing(task: str, grow: float, directory: Path) -> Path:
     """A copy of scene `task` whose every aim turns while growing at `grow` of the cruise feed (0: standing)."""
-    spec = plain(read_yaml(scene_path(task)).data)
-    for step in spec["expert"]["steps"]:
-        if "aim" in step:
-            step["aim"]["grow"] = grow
-    path = directory / f"{task}_grow{grow:g}.yaml"
-    path.write_text(yaml.safe_dump(spec, sort_keys=False))
-    return path
+    def change(spec: dict) -> None:
+        for step in spec["expert"]["steps"]:
+            if "aim" in step:
+                step["aim"]["grow"] = grow
+    return write_scene_variant(task, directory, f"grow{grow:g}", change)
 
 
 def turning(task: str, seeds: range) -> dict:

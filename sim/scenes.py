@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import yaml
@@ -39,13 +39,18 @@ def scene_path(name: str) -> Path:
     return path
 
 
-def write_scene_with_time_limit(name: str, seconds: float, directory: Path) -> Path:
-    """A copy of scene `name` in `directory` with another time limit: short smoke runs and tests."""
+def write_scene_variant(name: str, directory: Path, suffix: str, change: Callable[[dict], None]) -> Path:
+    """A copy of scene `name` in `directory` (as `<name>_<suffix>.yaml`), its data edited in place by `change`."""
     spec = plain(read_yaml(scene_path(name)).data)
-    spec["time_limit"] = seconds
-    path = Path(directory) / f"{name}_{seconds:g}s.yaml"
+    change(spec)
+    path = Path(directory) / f"{name}_{suffix}.yaml"
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
     return path
+
+
+def write_scene_with_time_limit(name: str, seconds: float, directory: Path) -> Path:
+    """A copy of scene `name` in `directory` with another time limit: short smoke runs and tests."""
+    return write_scene_variant(name, directory, f"{seconds:g}s", lambda spec: spec.update(time_limit=seconds))
 
 
 @dataclass(frozen=True)

@@ -73,23 +73,29 @@ def test_expert_grows_mostly_and_turns_at_an_operators_rate():
     assert robot.physics.buckles == 0
 
 
-def test_expert_backs_off_and_steers_again_when_the_tip_stalls(tmp_path):
+def expert_on_a_floor(tmp_path, name: str, aim: dict, success: dict, walls: tuple[dict, ...] = ()):
+    """The expert on a floor scene of its own (grow to 1.3 m, `aim`, grow on): its result, robot and the
+    body's length at every step."""
     scene = {
-        "name": "dead_end", "time_limit": 120, "stuck_seconds": 3, "base": {"position": [0, 0]},
+        "name": name, "time_limit": 120, "stuck_seconds": 3, "base": {"position": [0, 0]},
         "initial_length": [1.1, 1.1],
-        "elements": [
-            {"name": "floor", "shape": "box", "center": [0, 0, -0.05], "half": [5, 5, 0.05], "color": [0.5, 0.5, 0.5]},
-            {"name": "wall", "shape": "box", "center": [2.0, 0, 0.3], "half": [0.025, 1, 0.3], "color": [0.8, 0.7, 0.5]},
-        ],
-        "success": {"tip_in": {"center": [4, 0, 0.1], "half": [0.1, 0.1, 0.1]}},
-        "expert": {"steps": [{"grow_until": {"length": 1.3}}, {"aim": {"joint": 0, "heading_deg": 0}},
-                             {"grow_until": {"done": True}}]},
+        "elements": [{"name": "floor", "shape": "box", "center": [0, 0, -0.05], "half": [5, 5, 0.05], "color": [0.5, 0.5, 0.5]},
+                     *walls],
+        "success": {"tip_in": success},
+        "expert": {"steps": [{"grow_until": {"length": 1.3}}, {"aim": aim}, {"grow_until": {"done": True}}]},
     }
-    path = tmp_path / "dead_end.yaml"
+    path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(scene))
     robot = SimRobot(str(path), seed=1, render=False)
     lengths = []
     result = run_expert(robot, on_step=lambda obs, action: lengths.append(robot.physics.length))
+    return result, robot, lengths
+
+
+def test_expert_backs_off_and_steers_again_when_the_tip_stalls(tmp_path):
+    wall = {"name": "wall", "shape": "box", "center": [2.0, 0, 0.3], "half": [0.025, 1, 0.3], "color": [0.8, 0.7, 0.5]}
+    result, robot, lengths = expert_on_a_floor(tmp_path, "dead_end", {"joint": 0, "heading_deg": 0},
+                                               {"center": [4, 0, 0.1], "half": [0.1, 0.1, 0.1]}, walls=(wall,))
     assert result.status.failure == "stuck"  # nothing to steer around here
     expert_retreats = np.diff(np.array(lengths)) < -1e-4
     assert expert_retreats.sum() > 10  # it backed off (several times) instead of pushing on
@@ -109,19 +115,8 @@ def test_open_loop_replay_mostly_fails_on_other_seeds():
 @pytest.mark.parametrize("grow", [0.0, 0.3])
 def test_an_aim_stops_for_its_turn_or_with_grow_turns_while_growing(tmp_path, grow):
     target = [3.0, 1.2, 0.08]
-    scene = {
-        "name": "open", "time_limit": 120, "stuck_seconds": 3, "base": {"position": [0, 0]},
-        "initial_length": [1.1, 1.1],
-        "elements": [{"name": "floor", "shape": "box", "center": [0, 0, -0.05], "half": [5, 5, 0.05], "color": [0.5, 0.5, 0.5]}],
-        "success": {"tip_in": {"center": target, "half": [0.15, 0.15, 0.2]}},
-        "expert": {"steps": [{"grow_until": {"length": 1.3}}, {"aim": {"joint": 0, "at": target, "grow": grow}},
-                             {"grow_until": {"done": True}}]},
-    }
-    path = tmp_path / "open.yaml"
-    path.write_text(yaml.safe_dump(scene))
-    robot = SimRobot(str(path), seed=1, render=False)
-    lengths = []
-    result = run_expert(robot, on_step=lambda obs, action: lengths.append(robot.physics.length))
+    result, _, lengths = expert_on_a_floor(tmp_path, "open", {"joint": 0, "at": target, "grow": grow},
+                                           {"center": target, "half": [0.15, 0.15, 0.2]})
     assert result.status.success, result.status  # the tip's path passes through the point
     turning = np.flatnonzero(np.abs(np.diff(result.actions[:, 1])) > 1e-6)
     assert len(turning) > 15  # a turn spread over many steps
