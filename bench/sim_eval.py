@@ -18,8 +18,9 @@ Methods:
 - ours, every frame black: the same checkpoint, blind. A policy that sees must fall well below ours;
 - ours, held-out object (reach): the object no demonstration showed;
 - ours + expert takeover: correction data. Ours drives a fresh set of demonstration seeds and the
-  scripted expert takes over at a time drawn per seed (`panovine sim collect --takeover`; on the course
-  its plan resumes where the body is); the same training runs again on the demonstrations plus these
+  scripted expert takes over (`panovine sim collect --takeover`): on reach at a time drawn per seed, on
+  the course at a moment drawn in the 30 s before ours' failure began (`--takeover-rewind`), from where
+  the expert finds its way on; the same training runs again on the demonstrations plus these
   recoveries (one DAgger-style round). It is shown blind as well;
 - no rebalancing (course) and single camera (reach): the paper's ablations of ours;
 - replay: the first demonstration's actions, open loop (the paper's trajectory-replay baseline);
@@ -56,9 +57,12 @@ TAKEOVER_SEED_BASE = 500  # the seeds of expert-takeover episodes: neither demon
 # peak: how policy/README's ladder was measured. (No pass over a store before it exists: the takeover
 # row's store is collected in its chain.)
 SCHEDULE_EPOCHS = 100
-# Takeover episodes per task and the seconds their handovers spread over: where reach's policy turns (its
-# expert episodes take about 12 s), most of the course (80-90 s), whose episodes cost seven times more.
-TAKEOVER = {"course": (60, 60.0), "reach": (120, 10.0)}
+# Takeover episodes per task, how the handover is drawn and over how many seconds. Reach: in the first
+# 10 s, where its policy turns (its expert episodes take about 12 s). Course: in the 30 s before the
+# policy's failure began (the policy drives the whole episode; nothing is recorded where it succeeds): on
+# the privileged bound one such round lifted 15/120 to 29/120, where handovers drawn over the first
+# 60-80 s took two rounds for about as much (policy/README, "Turns made while growing").
+TAKEOVER = {"course": (60, "--takeover-rewind", 30.0), "reach": (120, "--takeover-within", 10.0)}
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 # On top of OURS per task. Course: the last two proprioception steps; with the latest alone the policy
 # never stopped growing for the first turn (wrong branch 14/20, when the expert stood for its turns):
@@ -307,11 +311,13 @@ def main() -> None:
                 # The demonstrations plus the expert's recoveries: collect appends to a copy of the demo store.
                 aggregate = out / f"{task}_{corrector.name}.zarr"
                 partial = aggregate.with_name(aggregate.name + ".partial")
-                episodes, within_s = (2, 1.0) if args.quick else TAKEOVER[task]
+                episodes, handover, seconds = TAKEOVER[task]
+                if args.quick:
+                    episodes, seconds = 2, 1.0
                 chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(episodes),
                                   "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}",
                                   "--takeover", str(run_dir[(method.name, task)] / "latest"), "--out", str(partial),
-                                  "--takeover-within", str(within_s)],
+                                  handover, str(seconds)],
                                  out / "logs" / f"collect_{corrector.name}_{task}.log", aggregate, writes=partial,
                                  starts_from=stores[task]))
                 chain += training_and_rows(corrector, task, aggregate)

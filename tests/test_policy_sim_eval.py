@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from panovine.app.rollouts import SNAPSHOT_EVERY_S
 from panovine.episodes import EpisodeStore
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "sim_eval.py"
@@ -67,7 +68,13 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         assert [e.seed for e in aggregate[: len(demos)]] == [e.seed for e in demos]
         recoveries = aggregate[len(demos) :]
         assert recoveries and all(e.info["takeover_policy"] == str(out / "runs" / f"ours_{task}" / "latest") for e in recoveries)
-        assert all(0.0 <= e.info["takeover_s"] < 1.0 and e.seed >= 500 for e in recoveries)
+        assert all(e.seed >= 500 for e in recoveries)
+        if task == "reach":  # handed over at a time drawn in the first second
+            assert all(0.0 <= e.info["takeover_s"] < 1.0 for e in recoveries)
+        else:  # handed over in the second before ours' failure began (at the snapshot before that moment)
+            assert all(e.info["policy_failure"]
+                       and 0.0 <= e.info["policy_trouble_s"] - e.info["takeover_s"] <= 1.0 + SNAPSHOT_EVERY_S
+                       for e in recoveries)
         takeover = json.loads((out / "runs" / f"takeover_{task}" / "latest" / "config.json").read_text())
         assert takeover["config"]["data"]["store"] == str(out / f"{task}_takeover.zarr")
 
