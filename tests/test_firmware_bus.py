@@ -147,6 +147,16 @@ def test_six_nodes_every_cycle_complete_and_never_two_drivers(host):
     assert all(node.present and node.age_us < 2000 for s in snaps for node in s.nodes)
 
 
+def test_snapshots_are_stamped_with_the_lead_clock_which_wraps_in_the_first_second(host):
+    host.run(0.8)  # the lead's clock starts half a second before its 32-bit microsecond counter wraps
+    offset = host.sim.lead_clock - host.sim.now
+    stamped = host.timed(P.BusSnapshot)
+    # each snapshot reached the host soon after the lead stamped it (one frame at the USB link's rate)
+    delays_us = [(round((t + offset) * 1e6) - s.lead_time_us) % 2**32 for t, s in stamped]
+    assert max(delays_us) < 2000
+    assert any(s.lead_time_us > 2**32 - 100_000 for _, s in stamped) and stamped[-1][1].lead_time_us < 400_000
+
+
 def test_dead_node_is_missing_at_once_and_the_others_keep_their_rate(host):
     sim = host.sim
     assert host.set_config(cycle_period_us=2000).result == P.AckResult.ok

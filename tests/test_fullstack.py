@@ -7,36 +7,59 @@ from __future__ import annotations
 
 import os
 import shutil
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from panovine.robot import PositionAction, RateAction
+from panovine.robot import Observation, PositionAction, RateAction
 from panovine.sim.expert import ScriptedExpert
 
 pytestmark = pytest.mark.skipif(shutil.which("cmake") is None, reason="the native firmware build needs cmake")
 
 DT = 1 / 15
-# Encoder ticks are 0.0015 deg in the authors' table; what the bus reports lags the encoders by a bus
-# cycle, the encoder filter's time constant and the host's read, a few ms: at the joints' top speed
-# (about 40 deg/s) some 0.1 deg.
-FOLLOW_TOLERANCE = np.radians(0.4)  # (about 0.12 deg seen on an idle machine)
+# Encoder ticks are 0.0015 deg in the authors' table. A snapshot's reading lags the encoders at the
+# snapshot's own time by a bus cycle and the encoder filter's time constant, a few ms of simulated time:
+# at the joints' top speed (about 40 deg/s) some 0.1 deg. Compared at that time, not at the host's, the
+# check does not depend on how late a loaded machine reads the pty.
+FOLLOW_TOLERANCE = np.radians(0.4)
 SETTLED_TOLERANCE = np.radians(0.05)
 
 
-def run_for(robot, seconds: float, action) -> list:
-    """Command `action` (or `action(obs)`) at 15 Hz for `seconds`; returns, per step, the observation,
-    the joint angles the simulated encoders read at that moment, and the physics' odometer length."""
+@dataclass(frozen=True)
+class Step:
+    obs: Observation
+    encoders: np.ndarray  # the joint angles the simulated encoders read when the step was recorded
+    odometer: float  # the physics' odometer length then
+    sim_time: float  # the firmware's simulated time then
+    reading_time: float | None  # simulated time of the bus snapshot behind obs (None: a newer one came in)
+
+
+def run_for(robot, seconds: float, action) -> list[Step]:
+    """Command `action` (or `action(obs)`) at 15 Hz for `seconds`; returns each step's observation with
+    what the simulation held at that moment."""
     seen = []
     t = robot.now()
     for _ in range(round(seconds / DT)):
         obs = robot.observe()
         with robot.paused():
-            seen.append((obs, robot.world.encoder_angles.copy(), robot.physics.odometer_length))
+            firmware, snapshot = robot.world.firmware, robot.bus.latest
+            same = np.array_equal(robot.joints.encoder_vector(snapshot.ticks()), obs.proprio.encoder_ticks)
+            reading_time = snapshot.lead_time - (firmware.lead_clock - firmware.now) if same else None
+            seen.append(Step(obs, robot.world.encoder_angles.copy(), robot.physics.odometer_length, firmware.now, reading_time))
         robot.command(action(obs) if callable(action) else action)
         t += DT
         robot.wait_until(t)
     return seen
+
+
+def follow_errors(seen: list[Step], joint: int) -> np.ndarray:
+    """How far each observed angle is from what the encoders read at its snapshot's time."""
+    times = np.array([s.sim_time for s in seen])
+    angles = np.array([s.encoders[joint] for s in seen])
+    timed = [s for s in seen if s.reading_time is not None and s.reading_time >= times[0]]
+    assert len(timed) >= 0.8 * len(seen)
+    return np.array([abs(s.obs.proprio.joint_angles[joint] - np.interp(s.reading_time, times, angles)) for s in timed])
 
 
 def test_position_commands_grow_the_body_and_bend_a_joint_through_the_firmware():
@@ -53,12 +76,12 @@ def test_position_commands_grow_the_body_and_bend_a_joint_through_the_firmware()
         target[0] = np.radians(15)
         goal = PositionAction(base_length=first.proprio.base_length + 0.15, joint_angles=target)
         seen = run_for(robot, 4.0, goal)
-        last, _, odometer = seen[-1]
+        last, odometer = seen[-1].obs, seen[-1].odometer
         with robot.paused():
             q = robot.physics.q.copy()
         # the joint: the observation follows the simulated encoders all along, and ends near the target
-        errors = [abs(obs.proprio.joint_angles[0] - read[0]) for obs, read, _ in seen]
-        assert max(errors) < FOLLOW_TOLERANCE
+        errors = follow_errors(seen, 0)
+        assert errors.max() < FOLLOW_TOLERANCE
         assert abs(last.proprio.joint_angles[0] - q[0]) < SETTLED_TOLERANCE
         assert abs(q[0] - target[0]) < np.radians(3)  # backlash and the loop's dead band
         assert np.abs(q[1:]).max() < np.radians(1)  # the other joints held still
@@ -121,7 +144,7 @@ def test_rate_commands_move_a_joint_the_way_they_ask():
     rates[0] = np.radians(10)
     with FullStackRobot(task="course", seed=4, render=False) as robot:
         seen = run_for(robot, 1.5, RateAction(growth_velocity=0.0, joint_rates=rates))
-    assert seen[-1][1][0] > np.radians(5)
+    assert seen[-1].encoders[0] > np.radians(5)
 
 
 def test_frames_come_from_the_renderer_and_hidden_cameras_are_black():

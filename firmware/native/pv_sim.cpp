@@ -50,6 +50,8 @@ void pv_sim_advance(pv_sim* sim, uint64_t duration_ns) { sim->bus.advance(durati
 
 uint64_t pv_sim_now_ns(const pv_sim* sim) { return sim->bus.now_ns(); }
 
+uint64_t pv_sim_lead_clock_ns(const pv_sim* sim) { return sim->bus.lead_clock_ns(); }
+
 size_t pv_sim_host_write(pv_sim* sim, const uint8_t* data, size_t length) { return sim->bus.host_write(data, length); }
 
 size_t pv_sim_host_read(pv_sim* sim, uint8_t* out, size_t capacity) { return sim->bus.host_read(out, capacity); }

@@ -81,6 +81,8 @@ uint32_t pv_sim_schema_hash(void);
 
 void pv_sim_advance(pv_sim* sim, uint64_t duration_ns);
 uint64_t pv_sim_now_ns(const pv_sim* sim);
+/* The lead's clock now, ns: the time its BUS_SNAPSHOTs are stamped with (lead_time_us), unwrapped. */
+uint64_t pv_sim_lead_clock_ns(const pv_sim* sim);
 
 /* The lead's USB serial. */
 size_t pv_sim_host_write(pv_sim* sim, const uint8_t* data, size_t length);

@@ -197,6 +197,7 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
         "pv_sim_schema_hash": (u32, []),
         "pv_sim_advance": (None, [P, u64]),
         "pv_sim_now_ns": (u64, [P]),
+        "pv_sim_lead_clock_ns": (u64, [P]),
         "pv_sim_host_write": (sz, [P, ctypes.c_char_p, sz]),
         "pv_sim_host_read": (sz, [P, ctypes.c_char_p, sz]),
         "pv_sim_host_pending": (sz, [P]),
@@ -302,6 +303,12 @@ class SimBus:
     @property
     def now(self) -> float:
         return self._lib.pv_sim_now_ns(self._sim) / 1e9
+
+    @property
+    def lead_clock(self) -> float:
+        """The lead's clock now, s: what its snapshots' `lead_time_us` count (unwrapped), so that a host
+        reading can be placed on the simulation's time line (it starts just before the 32-bit wrap)."""
+        return self._lib.pv_sim_lead_clock_ns(self._sim) / 1e9
 
     # the lead's USB serial
     def host_write(self, data: bytes) -> int:
