@@ -32,20 +32,23 @@ class Step:
     encoders: np.ndarray  # the joint angles the simulated encoders read when the step was recorded
     odometer: float  # the physics' odometer length then
     sim_time: float  # the firmware's simulated time then
-    reading_time: float | None  # simulated time of the bus snapshot behind obs (None: a newer one came in)
+    reading_time: float | None  # simulated time of the bus snapshot obs was read from (None: not found)
 
 
 def run_for(robot, seconds: float, action) -> list[Step]:
     """Command `action` (or `action(obs)`) at 15 Hz for `seconds`; returns each step's observation with
     what the simulation held at that moment."""
     seen = []
+    robot.bus.drain_snapshots()
+    received = []  # every snapshot since, to find the one each observation was read from
     t = robot.now()
     for _ in range(round(seconds / DT)):
         obs = robot.observe()
         with robot.paused():
-            firmware, snapshot = robot.world.firmware, robot.bus.latest
-            same = np.array_equal(robot.joints.encoder_vector(snapshot.ticks()), obs.proprio.encoder_ticks)
-            reading_time = snapshot.lead_time - (firmware.lead_clock - firmware.now) if same else None
+            firmware = robot.world.firmware
+            received += robot.bus.drain_snapshots()
+            used = next((s for s in reversed(received) if np.array_equal(robot.joints.encoder_vector(s.ticks()), obs.proprio.encoder_ticks)), None)
+            reading_time = None if used is None else used.lead_time - (firmware.lead_clock - firmware.now)
             seen.append(Step(obs, robot.world.encoder_angles.copy(), robot.physics.odometer_length, firmware.now, reading_time))
         robot.command(action(obs) if callable(action) else action)
         t += DT
