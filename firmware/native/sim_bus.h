@@ -268,7 +268,7 @@ class SimBus final : public node::LeadObserver {
 
   void advance(uint64_t duration_ns);
   uint64_t now_ns() const { return now_ns_; }
-  // The lead's own clock (its micros() times 1000, before the 32-bit wrap), which its snapshots carry.
+  // The lead's own clock in ns (its micros() times 1000, not wrapped at 32 bits), which its snapshots carry.
   uint64_t lead_clock_ns() const { return now_ns_ + lead_ctx_.clock_offset_ns; }
 
   size_t host_write(const uint8_t* data, size_t length);
