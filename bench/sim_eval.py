@@ -14,7 +14,8 @@
 Methods:
 - expert: the scripted expert itself on the evaluation seeds (what the demonstrations show);
 - ours: the vision policy (19 cameras, steering/growth rebalancing, decision oversampling, the auxiliary
-  placement/side loss; on reach the latest proprioception, on course the last two);
+  placement/side loss; on reach the latest proprioception, on course the last two and the loss head's
+  belief as a token);
 - ours, every frame black: the same checkpoint, blind. A policy that sees must fall well below ours;
 - ours, held-out object (reach): the object no demonstration showed;
 - ours + expert takeover: correction data. Ours drives a fresh set of demonstration seeds and the
@@ -66,10 +67,11 @@ TAKEOVER = {"course": (60, "--takeover-rewind", 30.0), "reach": (120, "--takeove
 AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary loss predicts
 # On top of OURS per task. Course: the last two proprioception steps; with the latest alone the policy
 # never stopped growing for the first turn (wrong branch 14/20, when the expert stood for its turns):
-# the stop is a change of mode at the same state, and two steps show the mode. (The auxiliary head's
-# belief as a token, `model.aux_token`, is not here: with independent noise per rollout it scored 4/40
-# against 6/40 without; policy/README.)
-OURS_FOR_TASK = {"course": ("model.proprio_history=2",), "reach": ()}
+# the stop is a change of mode at the same state, and two steps show the mode. And the auxiliary head's
+# belief as a token (`model.aux_token`): on demonstrations plus corrections it finished 18/40 and 17/40
+# (training seeds 0, 1) against 8/40 without; on the 40 demonstrations alone 4/40 against 6/40, within
+# chance (policy/README, "The belief token, a second training seed").
+OURS_FOR_TASK = {"course": ("model.proprio_history=2", "model.aux_token=true"), "reach": ()}
 RESULTS = Path(__file__).parent / "results"
 
 
@@ -88,7 +90,7 @@ class Method:
 # Ours: what the levers measured in policy/README give together.
 OURS = ("model.proprio_history=1", "model.image_history=1", "model.aux_loss_weight=1.0", "data.decisive_weight=10",
         "augment.shift=0.0625")
-BLIND = ("data.cameras=[]", "model.aux_loss_weight=0")  # ours' levers less sight
+BLIND = ("data.cameras=[]", "model.aux_loss_weight=0", "model.aux_token=false")  # ours' levers less sight
 METHODS = (
     Method("expert", "expert (scripted)"),
     Method("ours", "ours", train=(), cost=5),

@@ -58,6 +58,7 @@ def test_sim_eval_quick_runs_every_row_and_writes_table_json_and_chart(tmp_path)
         ours = json.loads((out / "runs" / f"ours_{task}" / "latest" / "config.json").read_text())
         assert len(ours["cameras"]) == 19 and ours["config"]["data"]["privileged"] is False and ours["privileged_dim"] == 0
         assert ours["config"]["model"]["aux_loss_weight"] == 1.0 and privileged["config"]["model"]["aux_loss_weight"] == 0
+        assert ours["config"]["model"]["aux_token"] is (task == "course") and privileged["config"]["model"]["aux_token"] is False
         # the bounds train like ours in all but sight: decisive windows oversampled alike
         assert privileged["config"]["data"]["decisive_weight"] == ours["config"]["data"]["decisive_weight"] == 10
 
