@@ -125,7 +125,7 @@ class TrainConfig:
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
     seed: int = 0
-    bf16: bool = True  # autocast on CUDA only
+    bf16: bool = True  # autocast where the device computes bfloat16 natively (training.native_bf16)
     val_every_epochs: int = 10
     checkpoint_every_epochs: int = 50
 

@@ -64,6 +64,15 @@ def init_distributed() -> Distributed:
     return env
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` computes bfloat16 in hardware: CUDA, or a CPU with AVX512-BF16 or AMX. Elsewhere
+    `train.bf16` leaves autocast off: its speed-up was measured only where the instructions exist."""
+    if device.type == "cuda":
+        return True
+    capabilities = getattr(torch.cpu, "get_capabilities", dict)()  # absent from older torch: no native bf16 assumed
+    return device.type == "cpu" and bool(capabilities.get("avx512_bf16") or capabilities.get("amx_bf16"))
+
+
 def pick_device(requested: str | None, env: Distributed) -> torch.device:
     if requested is not None:
         return torch.device(requested)
@@ -163,7 +172,7 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
     target = pick_device(device, env)
     if target.type == "cuda":
         torch.cuda.set_device(target)
-    autocast = config.train.bf16 and target.type == "cuda"
+    autocast = config.train.bf16 and native_bf16(target)
     log = _Log(out_dir / "log.jsonl", env.is_main)
 
     torch.manual_seed(config.train.seed)
@@ -210,7 +219,8 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
     summary = data.summary()
     drawn = sampler.epoch_indices()
     summary["steering_share_drawn"] = float(data.train.windows.steering[drawn].mean()) if len(drawn) else 0.0
-    log.write(event="start", resume=resume, step=step, epoch=start_epoch, world_size=env.world_size, device=str(target), **summary)
+    log.write(event="start", resume=resume, step=step, epoch=start_epoch, world_size=env.world_size, device=str(target),
+              bf16=autocast, **summary)
     if env.is_main and progress:
         progress_print(
             f"train: {summary['train_episodes']} episodes, {summary['train_windows']} windows "

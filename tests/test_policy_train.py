@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -15,7 +16,7 @@ from panovine.app.cli import main
 from panovine.policy.checkpoint import load_policy, read_info
 from panovine.policy.config import load_config
 from panovine.policy.synthetic import write_synthetic_store
-from panovine.policy.training import train
+from panovine.policy.training import native_bf16, train
 from policy_support import TINY_MODEL, TINY_TRAINING
 
 TINY = [*TINY_MODEL, *TINY_TRAINING, "train.warmup_steps=2", "data.val_fraction=0.34"]
@@ -65,6 +66,31 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(store, tmp_path):
         b = load_file(str(tmp_path / "resumed" / "latest" / name))
         for key in a:
             assert torch.equal(a[key], b[key]), f"{name}:{key} differs after resume"
+
+
+def test_bf16_is_used_only_where_the_device_computes_it_natively(monkeypatch):
+    assert native_bf16(torch.device("cuda"))
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: {"avx512_bf16": False, "amx_bf16": False, "avx2": True})
+    assert not native_bf16(torch.device("cpu"))
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: {"avx512_bf16": True})
+    assert native_bf16(torch.device("cpu"))
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: {"amx_bf16": True})
+    assert native_bf16(torch.device("cpu"))
+    assert not native_bf16(torch.device("meta"))
+
+
+@pytest.mark.skipif(not native_bf16(torch.device("cpu")), reason="this CPU has no native bfloat16: autocast stays off")
+def test_bf16_autocasts_on_the_cpu_and_keeps_float32_weights(store, tmp_path):
+    losses = {}
+    for flag in ("false", "true"):
+        result = train(load_config("sim-small", [*TINY, f"data.store={store}", "train.max_steps=3", f"train.bf16={flag}"]),
+                       tmp_path / flag, progress=False)
+        losses[flag] = result.train_loss
+        assert read_log(tmp_path / flag)[0]["bf16"] == (flag == "true")
+        assert all(t.dtype in (torch.float32, torch.bool) for t in load_file(result.checkpoint / "model.safetensors").values())
+    # The same seed and batches: only the precision of the forward pass differs, a little.
+    assert math.isfinite(losses["true"]) and losses["true"] != losses["false"]
+    assert losses["true"] == pytest.approx(losses["false"], rel=0.1)
 
 
 def test_cli_errors_are_one_line(store, tmp_path, capsys):
