@@ -20,10 +20,9 @@ import torch
 
 from panovine.policy.config import load_config, with_overrides
 from panovine.policy.dataset import WindowSampler, load_policy_data, make_loader
-from panovine.policy.model import DiffusionPolicy
-from panovine.policy.optim import make_optimizer
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.policy.training import train
+from train_speed import StepTimer
 
 
 def loader_rate(data, batch_size: int, workers: int, batches: int) -> float:
@@ -36,25 +35,6 @@ def loader_rate(data, batch_size: int, workers: int, batches: int) -> float:
     for _ in range(batches):
         count += next(iterator)["actions"].shape[0]
     return count / (time.perf_counter() - started)
-
-
-def training_rate(config, data, batch, steps: int) -> float:
-    policy = DiffusionPolicy(config, num_cameras=len(data.cameras), load_pretrained=False)
-    policy.fit_normalizers(*data.normalizer_samples())
-    optimizer = make_optimizer(policy, config.train)
-    policy.train()
-
-    def one_step():
-        loss = policy(batch)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-
-    one_step()
-    started = time.perf_counter()
-    for _ in range(steps):
-        one_step()
-    return steps * batch["actions"].shape[0] / (time.perf_counter() - started)
 
 
 def main() -> None:
@@ -73,7 +53,7 @@ def main() -> None:
         delivered_main = loader_rate(data, batch_size, 0, max(2, args.batches // 4))
         delivered = loader_rate(data, batch_size, workers, args.batches) if workers > 0 else delivered_main
         batch = next(iter(make_loader(data.train, batch_size, 0, WindowSampler(data.train.windows.steering, 0.5, 0))))
-        consumed = training_rate(config, data, batch, max(2, args.batches // 2))
+        consumed = StepTimer(config, data, batch).rate(max(2, args.batches // 2))
         run = Path(tmp) / "run"
         train(with_overrides(config, [f"train.max_steps={max(2, args.batches // 2)}", f"data.num_workers={workers}"]), run, progress=False)
         epoch = next(json.loads(line) for line in (run / "log.jsonl").read_text().splitlines() if '"epoch"' in line and '"event": "epoch"' in line)
