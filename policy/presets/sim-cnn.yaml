@@ -20,6 +20,6 @@ train:
   lr: 1.0e-3
   backbone_lr: 1.0e-3  # trained from scratch: no reason to hold the encoder back
   warmup_steps: 100
-  bf16: false
+  bf16: true  # on a CPU with AVX512-BF16 or AMX only (policy/README, "bfloat16 on the CPU")
   val_every_epochs: 5
   checkpoint_every_epochs: 10
