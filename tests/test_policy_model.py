@@ -155,15 +155,17 @@ def test_clip_preset_takes_clip_statistics_not_imagenet():
     assert policy.images.input_size == 224
 
 
-def test_random_shift_translates_each_image_by_whole_pixels_within_the_bound():
+@pytest.mark.parametrize("height, width", [(12, 12), (10, 14)])
+def test_random_shift_translates_each_image_by_whole_pixels_within_the_bound(height, width):
     from panovine.policy.images import random_shift
 
-    images = torch.rand(64, 3, 12, 12)
+    images = torch.rand(64, 3, height, width)
     shifted = random_shift(images, 2, torch.Generator().manual_seed(0))
+    assert shifted.shape == images.shape and shifted.is_contiguous()
     padded = torch.nn.functional.pad(images, (2, 2, 2, 2), mode="replicate")
     offsets = set()
     for image, out in zip(padded, shifted):
-        found = [(dy, dx) for dy in range(5) for dx in range(5) if torch.equal(image[:, dy : dy + 12, dx : dx + 12], out)]
+        found = [(dy, dx) for dy in range(5) for dx in range(5) if torch.equal(image[:, dy : dy + height, dx : dx + width], out)]
         assert len(found) == 1  # exactly one whole-pixel crop of the padded image
         offsets.add(found[0])
     assert len(offsets) > 10  # per image, not one shift for the batch
