@@ -1,8 +1,10 @@
 """`PolicyRunner`: the trained policy as a controller of a `panovine.robot.Robot`.
 
 Call `step(obs)` once per policy tick (1 / policy_hz = frame_stride / control_hz, 0.2 s for the paper's
-5 Hz). The runner keeps the last T_o observations; each new frame set is encoded once and its CLS
-embeddings are cached, so a step costs one encoder pass per camera (19), not T_o x 19. At the first
+5 Hz). The runner keeps the last T_o observations. A frame set is encoded once, when a prediction
+first reads it, and its embeddings are cached: a prediction costs one encoder pass per camera (19) for
+each of its image-history steps not encoded yet, not T_o x 19, and a tick that only keeps the history
+costs none (following whole chunks with one image step, 7 ticks in 8 encode nothing). At the first
 step the history is padded with that observation, as training pads episode starts. The prediction is
 made relative to the latest proprioception and turned back into absolute targets; it comes back as a
 timestamped `ActionChunk` (action k at obs.t + k / policy_hz). Given the robot's clock
@@ -53,8 +55,8 @@ class ActionChunk:
 @dataclass
 class _HistoryEntry:
     t: float
-    frames: torch.Tensor | None  # (C, 3, H, W) uint8, kept only without the embedding cache
-    features: torch.Tensor | None  # (C, D_enc), kept with the cache
+    frames: torch.Tensor | None  # (C, 3, H, W) uint8; with the cache, dropped once encoded
+    features: torch.Tensor | None  # (C, D_enc), with the cache once a prediction has read this entry
     proprio: torch.Tensor  # (7,)
     revealed: torch.Tensor  # (C,)
 
@@ -92,6 +94,15 @@ class PolicyRunner:
         self.encoder_passes += frames.shape[0] * (frames.shape[1] if frames.dim() == 5 else 1)
         return self.policy.encode_frames(frames)
 
+    def _cached_features(self, entries: list[_HistoryEntry]) -> torch.Tensor:
+        """(len(entries), C, D_enc), encoding in one batch the entries no prediction has read yet (the
+        first step's padding repeats one entry: it is encoded once)."""
+        missing = list({id(e): e for e in entries if e.features is None}.values())
+        if missing:
+            for entry, features in zip(missing, self._encode(torch.stack([e.frames for e in missing]))):
+                entry.features, entry.frames = features, None
+        return torch.stack([e.features for e in entries])
+
     @property
     def needs_scene_vector(self) -> bool:
         """The privileged upper bound: `step` needs the simulator's scene vector."""
@@ -109,11 +120,10 @@ class PolicyRunner:
         if self.needs_scene_vector and scene_vector is None:
             raise PolicyError("this is the privileged policy: it needs the simulator's scene vector")
         frames = torch.from_numpy(np.ascontiguousarray(obs.frames[self.cameras])).permute(0, 3, 1, 2).to(self.device)
-        encode = self.cache_embeddings and bool(self.cameras)
         entry = _HistoryEntry(
             t=float(obs.t),
-            frames=None if self.cache_embeddings else frames,
-            features=self._encode(frames) if encode else None,
+            frames=frames if self.cameras else None,
+            features=None,
             proprio=torch.from_numpy(obs.proprio.vector()).to(self.device),
             revealed=torch.from_numpy(np.asarray(obs.camera_revealed)[self.cameras]).to(self.device),
         )
@@ -126,7 +136,7 @@ class PolicyRunner:
         features = None
         if self.cameras:
             recent = list(self._history)[-self.policy.image_history :]
-            stacked = torch.stack([e.features for e in recent]) if self.cache_embeddings else self._encode(torch.stack([e.frames for e in recent]))
+            stacked = self._cached_features(recent) if self.cache_embeddings else self._encode(torch.stack([e.frames for e in recent]))
             features = stacked[None]
         privileged = None
         if self.needs_scene_vector:

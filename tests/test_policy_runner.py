@@ -98,6 +98,24 @@ def test_embedding_cache_halves_encoder_passes_and_changes_nothing(setup):
     assert len(cached.latencies_ms) == 4 and all(ms > 0 for ms in cached.latencies_ms)
 
 
+def test_frames_are_encoded_only_when_a_prediction_reads_them(setup):
+    """Following a chunk, the ticks between predictions only keep the history: their frames are encoded
+    when a prediction reads them (here the policy's 2 image steps), or never; the chunks are the same."""
+    store, _, policy, info = setup
+    cameras = len(info.cameras)
+    lazy, every_tick = PolicyRunner(policy, info, seed=2), PolicyRunner(policy, info, seed=2, cache_embeddings=False)
+    for runner in (lazy, every_tick):
+        runner.step(observation(store, 0))
+        for row in (3, 6):
+            assert runner.step(observation(store, row), predict=False) is None
+    assert lazy.encoder_passes == cameras  # the first step's padding: one frame set, encoded once
+    a, b = lazy.step(observation(store, 9)), every_tick.step(observation(store, 9))
+    assert lazy.encoder_passes == 3 * cameras  # rows 6 and 9 for this prediction; row 3 never
+    np.testing.assert_allclose(a.actions, b.actions, rtol=0, atol=1e-4)
+    lazy.step(observation(store, 12))
+    assert lazy.encoder_passes == 4 * cameras  # row 9's embeddings were kept
+
+
 def test_stale_actions_are_dropped(setup):
     store, _, policy, info = setup
     runner = PolicyRunner(policy, info)
