@@ -36,6 +36,9 @@ class ExpertDriver:
     def wants_observation(self, step: int) -> bool:
         return False  # the expert acts on the simulator's state
 
+    def wants_frames(self, step: int) -> bool:
+        return False
+
     def act(self, step: int, now: float, observation: Observation | None) -> Decision:
         with privileged(self.robot):
             return Decision.position(self.expert.act())
@@ -61,6 +64,9 @@ class ChunkFollower:
 
     def wants_observation(self, step: int) -> bool:
         return self.controller.observes and self.is_tick(step)
+
+    def wants_frames(self, step: int) -> bool:
+        return self.wants_observation(step) and self.controller.wants_frames()
 
     def act(self, step: int, now: float, observation: Observation | None) -> Decision:
         fresh = None
@@ -91,6 +97,9 @@ class ActionReplay:
         pass
 
     def wants_observation(self, step: int) -> bool:
+        return False
+
+    def wants_frames(self, step: int) -> bool:
         return False
 
     def act(self, step: int, now: float, observation: Observation | None) -> Decision | None:

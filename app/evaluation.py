@@ -2,8 +2,9 @@
 
 Rollouts use the simulated robot with `demonstration=False`, so held-out scene options (the reach task's
 unseen object) appear. Every method is a chunk controller of `panovine.policy.evaluation`, followed by
-`ChunkFollower`; a controller that reads no camera (a replay, the camera-free bounds, black frames) does not make
-its robot render, unless a video or a viewer is asked for.
+`ChunkFollower`. The robot renders only the ticks whose frames a prediction reads (none for a replay, the
+camera-free bounds or black frames; one tick in 8 following whole chunks), unless a video or a viewer is
+asked for.
 """
 
 from __future__ import annotations
@@ -135,7 +136,7 @@ def evaluate(
         video = None if video_dir is None else Path(video_dir) / f"{method}_{task}_seed{seed}.mp4"
         layout = {**(cycled_picks(scene, seed, demonstration=not held_out) if scene is not None else {}), **(picks or {})}
         spec = RobotSpec("sim", None, task=task, seed=seed, image_size=image_size, render_backend=render_backend,
-                         render=controller.sees or video is not None or bool(listeners), demonstration=not held_out, picks=layout)
+                         demonstration=not held_out, picks=layout)
         with build_robot(spec) as robot:
             rollouts.append(rollout(robot, controller, control_hz, video, listeners))
         bar.set_postfix(success=f"{sum(r.success for r in rollouts)}/{len(rollouts)}")

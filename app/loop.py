@@ -9,7 +9,8 @@ each step (an episode recorder, a video, a progress bar).
 Each step k, due at t0 + k / hz on the robot's clock:
 1. stop if the duration is over, the simulated task has its verdict, or the controller is done;
 2. observe the robot, only if the controller or a listener wants this step's observation (a blind
-   replay never renders);
+   replay never renders), and with its frames only if a listener wants it or the controller will read
+   them (a policy following a chunk reads proprioception alone: the simulator then does not render);
 3. the controller decides (`Decision`: what to command, and the absolute target it stands for);
 4. command the robot, then hand the step to every listener;
 5. wait for step k + 1. A step whose work ran past the next one's due time is an overrun: the loop does
@@ -51,6 +52,9 @@ class Controller(Protocol):
 
     def wants_observation(self, step: int) -> bool: ...
 
+    def wants_frames(self, step: int) -> bool:
+        """Whether the controller reads the frames of this step's observation (if it wants one)."""
+
     def act(self, step: int, now: float, observation: Observation | None) -> Decision | None:
         """What to command at step `step` (`now`: the robot's clock); None: the controller is done."""
 
@@ -64,7 +68,8 @@ class Step:
 
 
 class Listener:
-    """Sees every step after it was commanded; override what you need."""
+    """Sees every step after it was commanded; override what you need. A listener that wants a step's
+    observation gets its frames."""
 
     def wants_observation(self, step: int) -> bool:
         return False
@@ -132,9 +137,10 @@ def run(
                 break
             work_began = time.perf_counter()
             index = result.steps
-            wanted = controller.wants_observation(index) or any(l.wants_observation(index) for l in listeners)
+            watched = any(l.wants_observation(index) for l in listeners)
+            wanted = watched or controller.wants_observation(index)
             now = robot.now()
-            observation = robot.observe() if wanted else None
+            observation = robot.observe(frames=watched or controller.wants_frames(index)) if wanted else None
             decision = controller.act(index, now, observation)
             if decision is None:
                 result.stop = "controller"

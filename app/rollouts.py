@@ -7,8 +7,7 @@ paper's replay baseline). Used by `panovine sim`, the benchmark and the tests.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,12 +84,11 @@ def run_takeover(
 
 def _drive_policy(robot: SimRobot, controller, control_hz: float, listeners: Sequence[loop.Listener],
                   duration: float | None = None, extra: Sequence[loop.Listener] = ()) -> None:
-    """The policy's part of an episode. A policy that sees no view (camera-free, privileged) drives an
-    unrendered robot unless a listener (a viewer) shows the views: rendering 19 views at every tick is
-    most of such a rollout's time, and nothing would read them."""
-    with _rendering(robot, controller.sees or bool(listeners)):
-        loop.run(robot, ChunkFollower(controller, control_hz), hz=control_hz, duration=duration,
-                 listeners=[*extra, *listeners])
+    """The policy's part of an episode. The robot renders only the ticks whose views the policy reads
+    (none for a camera-free or privileged policy) or a listener (a viewer) shows: rendering 19 views is
+    most of such a tick's time."""
+    loop.run(robot, ChunkFollower(controller, control_hz), hz=control_hz, duration=duration,
+             listeners=[*extra, *listeners])
 
 
 def _drive_expert(robot: SimRobot, on_step, control_hz: float, listeners: Sequence[loop.Listener]) -> EpisodeResult:
@@ -100,16 +98,6 @@ def _drive_expert(robot: SimRobot, on_step, control_hz: float, listeners: Sequen
     if not robot.task_status().done:
         loop.run(robot, ExpertDriver(resume=True), hz=control_hz, listeners=[actions, *listeners])
     return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - began)
-
-
-@contextmanager
-def _rendering(robot: SimRobot, wanted: bool) -> Iterator[None]:
-    was = robot.render_enabled
-    robot.render_enabled = was and wanted
-    try:
-        yield
-    finally:
-        robot.render_enabled = was
 
 
 @dataclass(frozen=True)

@@ -184,6 +184,9 @@ class JoystickDriver:
     def wants_observation(self, step: int) -> bool:
         return True  # a recording starts from the observed position, and records what was observed
 
+    def wants_frames(self, step: int) -> bool:
+        return False  # the driver reads the joints; the recorder (a listener) asks for the frames it keeps
+
     def act(self, step: int, now: float, observation: Observation | None) -> loop.Decision:
         command = self.joystick.poll()
         if command.pressure_steps:

@@ -259,7 +259,7 @@ class HardwareRobot(Robot):
     def wait_until(self, t: float) -> None:
         self.clock.wait_until(t)
 
-    def observe(self) -> Observation:
+    def observe(self, frames: bool = True) -> Observation:
         item = self.bus.latest
         if item is None:
             raise RobotError(f"no bus snapshot from {self.bus.port} yet")
@@ -267,12 +267,14 @@ class HardwareRobot(Robot):
         length = self.spool.state().deployed_length
         quats = np.array([n.imu_quat for n in item.snapshot.nodes[:NUM_LOCAL_UNITS]], np.float32) * IMU_PER_COUNT
         revealed = self.model.revealed_cameras(length)
-        shot = self.frames.read()
-        frames = shot.frames
-        frames[~revealed] = 0  # inside the tube a camera sees fabric; the contract (and training) say black
+        if frames:
+            views = self.frames.read().frames
+            views[~revealed] = 0  # inside the tube a camera sees fabric; the contract (and training) say black
+        else:  # the caller reads none: the full stack's simulator does not render them
+            views = np.zeros((len(self.camera_names), *self.image_size, 3), np.uint8)
         proprio = Proprio(joint_angles=self.calibration.joint_angles(ticks), base_length=float(length),
                           encoder_ticks=ticks, imu_quat=quats)
-        return Observation(t=self.clock.now(), frames=frames, camera_revealed=revealed, proprio=proprio)
+        return Observation(t=self.clock.now(), frames=views, camera_revealed=revealed, proprio=proprio)
 
     def command(self, action: PositionAction | RateAction) -> None:
         with self._drive:

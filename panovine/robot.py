@@ -104,8 +104,9 @@ class Robot(abc.ABC):
         """Block until the robot's clock reaches t (the simulator integrates physics up to t)."""
 
     @abc.abstractmethod
-    def observe(self) -> Observation:
-        """The latest frames and proprioception."""
+    def observe(self, frames: bool = True) -> Observation:
+        """The latest frames and proprioception; `frames=False`: proprioception only, every frame black
+        (the caller will not read them: the simulator does not render them)."""
 
     @abc.abstractmethod
     def command(self, action: PositionAction | RateAction) -> None:

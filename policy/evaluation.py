@@ -54,17 +54,21 @@ class PolicyController:
         self._tick = 0
         self._scene_vector = robot.scene_vector() if self.runner.needs_scene_vector else None
 
+    def _frames_read(self) -> bool:
+        """Whether a prediction will read the coming tick's frames."""
+        return self.runner.frames_read_at(-self._tick % self.execute_steps)
+
+    def wants_frames(self) -> bool:
+        """Whether the coming tick needs the robot's views: those a prediction reads, none when blind."""
+        return self._frames_read() and not self.black_frames
+
     def tick(self, obs: Observation, now: float) -> ActionChunk | None:
         predict = self._tick % self.execute_steps == 0
+        keep_frames = self._frames_read()
         self._tick += 1
         if self.black_frames:
             obs = dataclasses.replace(obs, frames=np.zeros_like(obs.frames))
-        return self.runner.step(obs, predict=predict, scene_vector=self._scene_vector)
-
-    @property
-    def sees(self) -> bool:
-        """Whether any view reaches the policy; if not, its robot need not render."""
-        return bool(self.runner.cameras) and not self.black_frames
+        return self.runner.step(obs, predict=predict, scene_vector=self._scene_vector, keep_frames=keep_frames)
 
     @property
     def latencies_ms(self) -> list[float]:
@@ -75,7 +79,9 @@ class ReplayController:
     """Replays the recorded actions of one demonstration at their recorded rate, from the rollout's start."""
 
     observes = False
-    sees = False
+
+    def wants_frames(self) -> bool:
+        return False
 
     def __init__(self, actions: np.ndarray, control_hz: float, period: float):
         self.actions = np.asarray(actions, np.float32)

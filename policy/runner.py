@@ -4,7 +4,9 @@ Call `step(obs)` once per policy tick (1 / policy_hz = frame_stride / control_hz
 5 Hz). The runner keeps the last T_o observations. A frame set is encoded once, when a prediction
 first reads it, and its embeddings are cached: a prediction costs one encoder pass per camera (19) for
 each of its image-history steps not encoded yet, not T_o x 19, and a tick that only keeps the history
-costs none (following whole chunks with one image step, 7 ticks in 8 encode nothing). At the first
+costs none (following whole chunks with one image step, 7 ticks in 8 encode nothing). A tick whose
+frames no prediction will read can be stepped with `keep_frames=False`: its frames are not touched (the
+control loop then lets the simulator skip rendering them). At the first
 step the history is padded with that observation, as training pads episode starts. The prediction is
 made relative to the latest proprioception and turned back into absolute targets; it comes back as a
 timestamped `ActionChunk` (action k at obs.t + k / policy_hz). Given the robot's clock
@@ -55,7 +57,7 @@ class ActionChunk:
 @dataclass
 class _HistoryEntry:
     t: float
-    frames: torch.Tensor | None  # (C, 3, H, W) uint8; with the cache, dropped once encoded
+    frames: torch.Tensor | None  # (C, 3, H, W) uint8; with the cache dropped once encoded; None if not kept
     features: torch.Tensor | None  # (C, D_enc), with the cache once a prediction has read this entry
     proprio: torch.Tensor  # (7,)
     revealed: torch.Tensor  # (C,)
@@ -99,9 +101,14 @@ class PolicyRunner:
         first step's padding repeats one entry: it is encoded once)."""
         missing = list({id(e): e for e in entries if e.features is None}.values())
         if missing:
-            for entry, features in zip(missing, self._encode(torch.stack([e.frames for e in missing]))):
+            for entry, features in zip(missing, self._encode(_stacked_frames(missing))):
                 entry.features, entry.frames = features, None
         return torch.stack([e.features for e in entries])
+
+    def frames_read_at(self, ticks_to_next_prediction: int) -> bool:
+        """Whether a prediction will read the frames of a tick that is `ticks_to_next_prediction` ticks
+        before the next one (0: it predicts itself): those of the policy's last `image_history` ticks."""
+        return bool(self.cameras) and ticks_to_next_prediction < self.policy.image_history
 
     @property
     def needs_scene_vector(self) -> bool:
@@ -109,20 +116,24 @@ class PolicyRunner:
         return self.info.privileged_dim > 0
 
     @torch.no_grad()
-    def step(self, obs: Observation, predict: bool = True, scene_vector: np.ndarray | None = None) -> ActionChunk | None:
+    def step(self, obs: Observation, predict: bool = True, scene_vector: np.ndarray | None = None,
+             keep_frames: bool = True) -> ActionChunk | None:
         """Add `obs` to the history and (unless `predict` is False: a tick that keeps executing an
         earlier chunk) predict the next chunk, without the actions already due by the clock. Call on
         every policy tick, predicting or not, so the history is spaced as in training. Only the
-        privileged policy takes (and needs) `scene_vector`."""
+        privileged policy takes (and needs) `scene_vector`. `keep_frames=False`: no prediction will read
+        this tick's frames (`frames_read_at`), so they are not kept; one that does raises PolicyError."""
         started = time.perf_counter()
         if self.cameras and obs.frames.shape[0] <= max(self.cameras):
             raise PolicyError(f"observation has {obs.frames.shape[0]} cameras; the policy reads camera {max(self.cameras)}")
         if self.needs_scene_vector and scene_vector is None:
             raise PolicyError("this is the privileged policy: it needs the simulator's scene vector")
-        frames = torch.from_numpy(np.ascontiguousarray(obs.frames[self.cameras])).permute(0, 3, 1, 2).to(self.device)
+        frames = None
+        if self.cameras and keep_frames:
+            frames = torch.from_numpy(np.ascontiguousarray(obs.frames[self.cameras])).permute(0, 3, 1, 2).to(self.device)
         entry = _HistoryEntry(
             t=float(obs.t),
-            frames=frames if self.cameras else None,
+            frames=frames,
             features=None,
             proprio=torch.from_numpy(obs.proprio.vector()).to(self.device),
             revealed=torch.from_numpy(np.asarray(obs.camera_revealed)[self.cameras]).to(self.device),
@@ -136,7 +147,7 @@ class PolicyRunner:
         features = None
         if self.cameras:
             recent = list(self._history)[-self.policy.image_history :]
-            stacked = self._cached_features(recent) if self.cache_embeddings else self._encode(torch.stack([e.frames for e in recent]))
+            stacked = self._cached_features(recent) if self.cache_embeddings else self._encode(_stacked_frames(recent))
             features = stacked[None]
         privileged = None
         if self.needs_scene_vector:
@@ -151,3 +162,9 @@ class PolicyRunner:
         chunk = ActionChunk(entry.t + self.period * np.arange(len(actions)), actions)
         self.latencies_ms.append(1e3 * (time.perf_counter() - started))
         return chunk if self.clock is None else chunk.pending(self.clock())
+
+
+def _stacked_frames(entries: list[_HistoryEntry]) -> torch.Tensor:
+    if any(e.frames is None for e in entries):
+        raise PolicyError("a prediction reads the frames of a tick stepped with keep_frames=False")
+    return torch.stack([e.frames for e in entries])

@@ -138,7 +138,7 @@ class SimRobot(Robot):
             if not self._status.done:
                 self._status = judge(self.scene, self.physics)
 
-    def observe(self) -> Observation:
+    def observe(self, frames: bool = True) -> Observation:
         physics = self.physics
         ticks = physics.encoder_ticks()
         length_noise = self._noise.normal(0.0, self.params.length_noise) if self.params.length_noise else 0.0
@@ -149,7 +149,8 @@ class SimRobot(Robot):
             imu_quat=self.imu_quaternions(),
         )
         revealed = self.model.revealed_cameras(physics.length)
-        return Observation(t=physics.t, frames=self.render(), camera_revealed=revealed, proprio=proprio)
+        views = self.render() if frames else self._black_frames()
+        return Observation(t=physics.t, frames=views, camera_revealed=revealed, proprio=proprio)
 
     def command(self, action: PositionAction | RateAction) -> None:
         if isinstance(action, PositionAction):
@@ -195,7 +196,7 @@ class SimRobot(Robot):
         h, w = self.image_size
         revealed = self.model.revealed_cameras(self.physics.length)
         if not self.render_enabled or not revealed.any():
-            return np.zeros((len(self.model.cameras), h, w, 3), np.uint8)
+            return self._black_frames()
         if self._renderer is None:
             from panovine.sim.backends import make_renderer
 
@@ -205,6 +206,9 @@ class SimRobot(Robot):
         frames = self._renderer.render(primitives, [tube] if tube is not None else [], camera_set(self.physics, self.model))
         gain = self.params.camera_brightness[:, None, None, None]
         return np.clip(frames.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+
+    def _black_frames(self) -> np.ndarray:
+        return np.zeros((len(self.model.cameras), *self.image_size, 3), np.uint8)
 
     @property
     def calibration(self):

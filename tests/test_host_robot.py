@@ -91,6 +91,9 @@ def test_observation_status_and_black_frames_for_hidden_and_dead_cameras(lead, c
         assert not obs.frames[5].any()  # delivers, but still inside the tube: black
         assert obs.proprio.base_length == pytest.approx(START_LENGTH, abs=1e-3)
         assert obs.proprio.encoder_ticks.shape == (12,) and np.abs(obs.proprio.joint_angles).max() < np.radians(1)
+        unread = robot.observe(frames=False)  # proprioception only: every frame black
+        assert unread.frames.shape == obs.frames.shape and not unread.frames.any()
+        assert unread.proprio.base_length == pytest.approx(START_LENGTH, abs=1e-3)
         np.testing.assert_allclose(np.linalg.norm(obs.proprio.imu_quat, axis=1), 1.0, atol=1e-3)
         assert robot.now() == pytest.approx(time.monotonic(), abs=0.1) and obs.t <= robot.now()
         status = robot.status()

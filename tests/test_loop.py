@@ -32,6 +32,7 @@ class HandClockRobot(Robot):
         self.commands: list[tuple[float, PositionAction]] = []
         self.waits: list[float] = []
         self.observations = 0
+        self.framed: list[bool] = []  # per observation: whether its frames were asked for
         self.stopped = self.estopped = False
 
     def now(self) -> float:
@@ -43,8 +44,9 @@ class HandClockRobot(Robot):
             raise KeyboardInterrupt
         self.t = max(self.t, t)
 
-    def observe(self) -> Observation:
+    def observe(self, frames: bool = True) -> Observation:
         self.observations += 1
+        self.framed.append(frames)
         proprio = Proprio(np.zeros(6, np.float32), 0.0, np.zeros(12, np.int32), np.zeros((6, 4), np.float32))
         return Observation(self.t, np.zeros((1, 8, 8, 3), np.uint8), np.ones(1, bool), proprio)
 
@@ -66,10 +68,12 @@ class HandClockRobot(Robot):
 
 
 class Hold:
-    """Commands the same target every step; observes every `every` steps."""
+    """Commands the same target every step; observes every `every` steps, and reads the frames of every
+    `frames_every` steps."""
 
-    def __init__(self, every: int = 0):
+    def __init__(self, every: int = 0, frames_every: int = 1):
         self.every = every
+        self.frames_every = frames_every
         self.seen: list[int] = []
 
     def start(self, robot: Robot) -> None:
@@ -77,6 +81,9 @@ class Hold:
 
     def wants_observation(self, step: int) -> bool:
         return bool(self.every) and step % self.every == 0
+
+    def wants_frames(self, step: int) -> bool:
+        return step % self.frames_every == 0
 
     def act(self, step, now, observation):
         if observation is not None:
@@ -108,6 +115,18 @@ def test_only_the_steps_that_want_it_observe():
     controller = Hold(every=3)
     loop.run(robot, controller, duration=1.0)
     assert controller.seen == [0, 3, 6, 9, 12] and robot.observations == 5
+
+
+def test_frames_are_asked_for_only_where_the_controller_reads_them_or_a_listener_watches():
+    class WatchStep(loop.Listener):
+        def wants_observation(self, step: int) -> bool:
+            return step == 4
+
+    robot = HandClockRobot()
+    controller = Hold(every=3, frames_every=2)
+    loop.run(robot, controller, duration=1.0, listeners=[WatchStep()])
+    assert controller.seen == [0, 3, 4, 6, 9, 12]  # step 4 for the listener, handed to the controller too
+    assert robot.framed == [True, False, True, True, False, True]
 
 
 @pytest.mark.parametrize("interrupt, stopped, estopped", [("stop", True, False), ("estop", False, True)])

@@ -52,14 +52,19 @@ class SpyRobot(SimRobot):
         super().__init__(*args, **kwargs)
         self.commands: list[tuple[float, np.ndarray]] = []
         self.observations = 0
+        self.rendered_ticks: list[int] = []  # the observations (counted from 0) that rendered the views
 
     def command(self, action):
         self.commands.append((self.now(), action.vector()))
         super().command(action)
 
-    def observe(self):
+    def observe(self, frames: bool = True):
         self.observations += 1
-        return super().observe()
+        return super().observe(frames)
+
+    def render(self):
+        self.rendered_ticks.append(self.observations - 1)
+        return super().render()
 
 
 def test_parse_seeds():
@@ -122,31 +127,41 @@ def test_each_rollout_draws_the_noise_of_its_own_seed(checkpoint, short_course):
     assert not torch.equal(states[1000], states[1001])
 
 
-def test_a_policy_that_reads_no_camera_is_evaluated_without_rendering(store, checkpoint, short_course, tmp_path, monkeypatch):
-    """Rendering is most of a rollout's time; a camera-free policy (the privileged and proprioception-only
-    bounds) or black frames need none, and skipping it changes nothing the policy is given."""
+def test_a_rollout_renders_only_the_ticks_whose_views_a_prediction_reads(store, checkpoint, short_course, tmp_path, monkeypatch):
+    """Rendering is most of a tick's time. A camera-free policy (the privileged and proprioception-only
+    bounds) or black frames need no view; a policy following whole chunks reads the views of its
+    `image_history` ticks before each prediction (here 2 of every 8). Skipping the rest changes nothing
+    the policy is given."""
     import panovine.app.evaluation as app_evaluation
 
     config = load_config("sim-small", [*TINY, f"data.store={store}", "data.cameras=[]"])
     blind = PolicyRunner.from_checkpoint(train(config, tmp_path / "blind", progress=False).checkpoint)
-    rendered = []
+    robots = []
 
     def spy_build_robot(spec):
-        rendered.append(spec.render)
-        return SpyRobot(task=spec.task, seed=spec.seed, image_size=spec.image_size, render=spec.render, demonstration=spec.demonstration)
+        robots.append(SpyRobot(task=spec.task, seed=spec.seed, image_size=spec.image_size, render=spec.render, demonstration=spec.demonstration))
+        return robots[-1]
 
     monkeypatch.setattr(app_evaluation, "build_robot", spy_build_robot)
     camera_policy = PolicyRunner.from_checkpoint(checkpoint)
+    assert camera_policy.policy.image_history == 2 and camera_policy.policy.action_horizon == 8
     for controller in (PolicyController(blind), PolicyController(camera_policy, black_frames=True), PolicyController(camera_policy)):
         app_evaluation.evaluate(controller, "x", short_course, [1000], (16, 16), progress=False)
-    assert rendered == [False, False, True]
+    assert [r.rendered_ticks for r in robots[:2]] == [[], []]
+    ticks = robots[2].observations
+    assert ticks >= 15 and robots[2].rendered_ticks == [i for i in range(ticks) if i % 8 in (0, 7)]
 
-    def commands(render):
+    class EveryView(PolicyController):
+        def wants_frames(self) -> bool:
+            return True
+
+    def commands(controller, render=True):
         with SpyRobot(task=short_course, seed=1000, image_size=(16, 16), render=render) as robot:
-            rollout(robot, PolicyController(blind), control_hz=15.0)
+            rollout(robot, controller, control_hz=15.0)
             return np.stack([a for _, a in robot.commands])
 
-    np.testing.assert_array_equal(commands(render=False), commands(render=True))
+    np.testing.assert_array_equal(commands(PolicyController(blind), render=False), commands(PolicyController(blind)))
+    np.testing.assert_array_equal(commands(PolicyController(camera_policy)), commands(EveryView(camera_policy)))
 
 
 def test_eval_cli_runs_a_checkpoint_with_video_and_report(checkpoint, short_course, tmp_path, capsys):

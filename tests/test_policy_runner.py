@@ -10,7 +10,7 @@ from panovine.episodes import EpisodeStore
 from panovine.policy.checkpoint import CheckpointInfo
 from panovine.policy.config import load_config
 from panovine.policy.dataset import load_policy_data
-from panovine.policy.model import DiffusionPolicy
+from panovine.policy.model import DiffusionPolicy, PolicyError
 from panovine.policy.runner import ActionChunk, PolicyRunner
 from panovine.policy.synthetic import write_synthetic_store
 from panovine.robot import Observation, Proprio
@@ -114,6 +114,21 @@ def test_frames_are_encoded_only_when_a_prediction_reads_them(setup):
     np.testing.assert_allclose(a.actions, b.actions, rtol=0, atol=1e-4)
     lazy.step(observation(store, 12))
     assert lazy.encoder_passes == 4 * cameras  # row 9's embeddings were kept
+
+
+def test_frames_not_kept_are_never_read(setup):
+    """A tick stepped with keep_frames=False must be one no prediction reads (`frames_read_at`): the
+    policy's 2 image steps read the predicting tick and the one before."""
+    store, _, policy, info = setup
+    runner = PolicyRunner(policy, info)
+    assert [runner.frames_read_at(k) for k in range(4)] == [True, True, False, False]
+    runner.step(observation(store, 0))
+    runner.step(observation(store, 3), predict=False, keep_frames=False)
+    runner.step(observation(store, 6), predict=False)
+    assert len(runner.step(observation(store, 9))) == policy.action_horizon
+    runner.step(observation(store, 12), predict=False, keep_frames=False)
+    with pytest.raises(PolicyError, match="keep_frames=False"):
+        runner.step(observation(store, 15))
 
 
 def test_stale_actions_are_dropped(setup):

@@ -217,6 +217,9 @@ class HoldStill:
     def wants_observation(self, step: int) -> bool:
         return True
 
+    def wants_frames(self, step: int) -> bool:
+        return False  # the listener that watches asks for them
+
     def act(self, step, now, observation):
         return loop.Decision.position(self.action)
 

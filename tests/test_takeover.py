@@ -67,8 +67,8 @@ class ViewSpy(SimRobot):
         super().__init__(*args, **kwargs)
         self.views: list[tuple[float, bool]] = []
 
-    def observe(self):
-        observation = super().observe()
+    def observe(self, frames: bool = True):
+        observation = super().observe(frames)
         self.views.append((observation.t, bool(observation.frames.any())))
         return observation
 
@@ -81,6 +81,9 @@ class LookingReplay(ReplayController):
     def __init__(self, actions: np.ndarray, sees: bool):
         super().__init__(actions, control_hz=15.0, period=0.2)
         self.sees = sees
+
+    def wants_frames(self) -> bool:
+        return self.sees
 
 
 @pytest.mark.parametrize("rewind", [False, True])
