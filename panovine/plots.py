@@ -124,7 +124,7 @@ def _save(figure, out: str | Path) -> Path:
     figure.tight_layout()
     try:
         with staged(out) as partial:  # a reader (a browser, an auto-refreshing viewer) never sees half a PNG
-            figure.savefig(partial, format="png")
+            figure.savefig(partial, format="png", bbox_inches="tight")  # the legend sits below the axes
     finally:
         _pyplot().close(figure)
     return out

@@ -83,3 +83,10 @@ def test_charts_are_written_as_png(tmp_path):
     with pytest.raises(ValueError):
         plot_success_rates([], tmp_path / "none.png")
     assert not (tmp_path / "none.png").exists()
+
+
+def test_a_wide_legend_below_one_task_is_not_cut_off(tmp_path):
+    results = [SuccessCount(f"method number {i} with a long label", "reach", i, 20) for i in range(10)]
+    chart = cv2.imread(str(plot_success_rates(results, tmp_path / "one_task.png")), cv2.IMREAD_GRAYSCALE)
+    edges = np.concatenate([chart[:, :3], chart[:, -3:]], axis=1)
+    assert (edges > 250).all()  # nothing drawn reaches the image's left or right edge
