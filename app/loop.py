@@ -9,8 +9,8 @@ each step (an episode recorder, a video, a progress bar).
 Each step k, due at t0 + k / hz on the robot's clock:
 1. stop if the duration is over, the simulated task has its verdict, or the controller is done;
 2. observe the robot, only if the controller or a listener wants this step's observation (a blind
-   replay never renders), and with its frames only if a listener wants it or the controller will read
-   them (a policy following a chunk reads proprioception alone: the simulator then does not render);
+   replay never renders), and with its frames only if the controller or a listener reads them (a
+   policy following a chunk reads proprioception alone: the simulator then does not render);
 3. the controller decides (`Decision`: what to command, and the absolute target it stands for);
 4. command the robot, then hand the step to every listener;
 5. wait for step k + 1. A step whose work ran past the next one's due time is an overrun: the loop does
@@ -68,11 +68,14 @@ class Step:
 
 
 class Listener:
-    """Sees every step after it was commanded; override what you need. A listener that wants a step's
-    observation gets its frames."""
+    """Sees every step after it was commanded; override what you need."""
 
     def wants_observation(self, step: int) -> bool:
         return False
+
+    def wants_frames(self, step: int) -> bool:
+        """Whether this step's observation, if one is taken, comes with its frames for this listener."""
+        return self.wants_observation(step)
 
     def on_step(self, robot: Robot, step: Step) -> None:
         pass
@@ -137,10 +140,10 @@ def run(
                 break
             work_began = time.perf_counter()
             index = result.steps
-            watched = any(l.wants_observation(index) for l in listeners)
-            wanted = watched or controller.wants_observation(index)
+            wanted = controller.wants_observation(index) or any(l.wants_observation(index) for l in listeners)
+            frames = controller.wants_frames(index) or any(l.wants_frames(index) for l in listeners)
             now = robot.now()
-            observation = robot.observe(frames=watched or controller.wants_frames(index)) if wanted else None
+            observation = robot.observe(frames=frames) if wanted else None
             decision = controller.act(index, now, observation)
             if decision is None:
                 result.stop = "controller"

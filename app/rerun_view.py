@@ -389,6 +389,9 @@ class RerunListener(loop.Listener):
         step = self.step_offset + self.steps_seen
         self.queue.put(("event", step, self.time_offset if t is None else t, text, level))
 
+    def wants_frames(self, step: int) -> bool:
+        return True  # the views of every observation the loop takes (it takes none for the viewer)
+
     def on_step(self, robot: Robot, step: loop.Step) -> None:
         index = self.step_offset + step.index
         t = self.time_offset + step.t

@@ -185,7 +185,9 @@ class JoystickDriver:
         return True  # a recording starts from the observed position, and records what was observed
 
     def wants_frames(self, step: int) -> bool:
-        return False  # the driver reads the joints; the recorder (a listener) asks for the frames it keeps
+        # The driver reads the joints alone, but a START may begin a recording at any step, and that
+        # step is recorded with its views.
+        return self.recorder.writer is not None
 
     def act(self, step: int, now: float, observation: Observation | None) -> loop.Decision:
         command = self.joystick.poll()

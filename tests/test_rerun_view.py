@@ -272,17 +272,21 @@ def test_eval_and_deploy_show_the_policys_plan_ahead_of_the_tip(tmp_path):
     checkpoint = train(config, tmp_path / "tiny", progress=False).checkpoint
     scene = write_scene_with_time_limit("course", 2.0, tmp_path)
     evaluated, deployed = tmp_path / "eval.rrd", tmp_path / "deploy.rrd"
-    assert main(["eval", str(checkpoint), "--task", str(scene), "--seeds", "1000", "--no-progress", "--execute-steps", "2",
+    assert main(["eval", str(checkpoint), "--task", str(scene), "--seeds", "1000", "--no-progress", "--execute-steps", "4",
                  "--rerun-save", str(evaluated)]) == 0
     assert main(["deploy", "--checkpoint", str(checkpoint), "--robot", "sim", "--task", str(scene), "--duration", "1",
-                 "--execute-steps", "2", "--json", "--rerun-save", str(deployed)]) == 0
+                 "--execute-steps", "4", "--json", "--rerun-save", str(deployed)]) == 0
     for path in (evaluated, deployed):
         recording = Recording(path)
         steps = recording.steps["/joints/j0/target"]
         assert steps == set(range(len(steps)))  # every control step
-        # a policy tick every 3 control steps (5 Hz), a prediction every 2 ticks: the plan is drawn then
-        assert recording.steps["/world/plan"] == set(range(0, len(steps), 6))
-        assert recording.steps["/joints/j0/measured"] == set(range(0, len(steps), 3))  # what the policy saw
+        # a policy tick every 3 control steps (5 Hz), a prediction every 4 ticks: the plan is drawn then
+        assert recording.steps["/world/plan"] == set(range(0, len(steps), 12))
+        ticks = range(0, len(steps), 3)
+        assert recording.steps["/joints/j0/measured"] == set(ticks)  # what the policy saw
+        # the views of every tick, also of those whose views no prediction reads (2 ticks in 4 here)
+        assert recording.steps["/cameras/cam00"] == set(ticks)
+        assert all(recording.image("/cameras/cam00", i).any() for i in range(len(ticks)))
         plan = np.array(recording.columns["/world/plan"]["LineStrips3D:strips"][0][0])
         assert plan.shape == (1 + 8, 3)  # from the tip, one point per predicted action
         tip = np.array(recording.columns["/world/tip"]["Points3D:positions"][0][0])

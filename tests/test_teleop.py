@@ -167,6 +167,7 @@ def test_joystick_recording_records_the_integrated_setpoint(capsys, tmp_path):
     (episode,) = store.episodes
     assert episode.success and episode.info == {"robot": "sim"}
     assert 10 <= episode.length <= 25  # about 1.2 s of recording at 15 Hz, paced to the wall clock
+    assert store.frame(0, episode.start).any()  # the step whose START began the episode has its views too
     actions, first = store.lowdim("action", 0), store.lowdim("base_length", 0)[0]
     # the action is the setpoint integrated from the commanded growth (0.10 m/s at full stick), not the rate
     growing = np.flatnonzero(np.diff(actions[:, 0]) > 0)
