@@ -1,5 +1,7 @@
 """The paper's comparison in the simulator, with the rows that show whether a policy sees, from scratch
-(on 2 CPU cores the whole table takes about 3.5 hours; policy/README has each job's time).
+(on 2 CPU cores about 100 minutes, estimated from its jobs' times: the reach column alone took 38,
+and the course's takeover chain is the long pole; policy/README, "The bench again, from scratch", has
+each job's time).
 
 1. collect scripted-expert demonstrations of `course` and `reach` (`panovine sim collect`, layouts cycled
    through every scene option, so the demonstrations are balanced over the scene);
