@@ -76,7 +76,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10, help="optimiser steps per timed round on one batch (default 10)")
     parser.add_argument("--repeats", type=int, default=5, help="timed rounds per precision, taking turns (default 5)")
     parser.add_argument("--train-steps", type=int, default=120,
-                        help="steps of each end-to-end training; its loader's start-up counts in (default 60)")
+                        help="steps of each end-to-end training; its loader's start-up counts in (default 120)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="config override, as for `panovine train` (repeatable)")
     args = parser.parse_args()
