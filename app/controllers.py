@@ -21,13 +21,10 @@ REPLAY_GRACE_S = 10.0  # s a replay holds its last action before it counts as ha
 
 class ExpertDriver:
     """The scripted expert at the controls of a simulated robot; with `resume`, it takes over an episode
-    under way and goes on with its plan from where the body already is. With `nudges`
-    (`panovine.sim.nudges`), the robot is commanded the expert's targets with the nudges' offsets while
-    the decision's `target`, what a recording keeps, stays the expert's own."""
+    under way and goes on with its plan from where the body already is."""
 
-    def __init__(self, resume: bool = False, nudges=None):
+    def __init__(self, resume: bool = False):
         self.resume = resume
-        self.nudges = nudges
 
     def start(self, robot: Robot) -> None:
         from panovine.sim.expert import ScriptedExpert
@@ -44,14 +41,7 @@ class ExpertDriver:
 
     def act(self, step: int, now: float, observation: Observation | None) -> Decision:
         with privileged(self.robot):
-            action = self.expert.act()
-            if self.nudges is None:
-                return Decision.position(action)
-            from panovine.sim.expert import GrowUntil
-
-            offsets = self.nudges.offsets(self.robot.physics, growing_on=isinstance(self.expert.step, GrowUntil))
-            nudged = (action.joint_angles + offsets).astype(np.float32)  # the simulator clips at the joint limits
-            return Decision(PositionAction(base_length=action.base_length, joint_angles=nudged), target=action)
+            return Decision.position(self.expert.act())
 
 
 class ChunkFollower:

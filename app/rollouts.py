@@ -36,8 +36,7 @@ class EpisodeResult:
 
 
 class _Actions(loop.Listener):
-    """Keeps every step's target (the commanded position action, or what a nudged expert meant to command);
-    hands (observation, target) to `on_step` if given."""
+    """Keeps every commanded position action; hands (observation, action) to `on_step` if given."""
 
     def __init__(self, on_step: Callable[[Observation, PositionAction], None] | None):
         self.on_step_callback = on_step
@@ -47,11 +46,9 @@ class _Actions(loop.Listener):
         return self.on_step_callback is not None
 
     def on_step(self, robot, step: loop.Step) -> None:
-        decision = step.decision
-        target = decision.target if decision.target is not None else decision.action
         if self.on_step_callback is not None:
-            self.on_step_callback(step.observation, target)
-        self.vectors.append(target.vector())
+            self.on_step_callback(step.observation, step.decision.action)
+        self.vectors.append(step.decision.action.vector())
 
 
 def run_expert(
@@ -59,15 +56,13 @@ def run_expert(
     on_step: Callable[[Observation, PositionAction], None] | None = None,
     control_hz: float = CONTROL_HZ,
     listeners: Sequence[loop.Listener] = (),
-    nudges=None,
 ) -> EpisodeResult:
     """Drive `robot` with the scripted expert until the task ends. With `on_step`, every control step
     observes the robot (frames rendered if the robot renders) and hands (observation, action) over.
-    `listeners` see every step too (a viewer). With `nudges` (`panovine.sim.nudges.Nudges`) the robot
-    is commanded the expert's targets nudged, and the result's actions are the expert's own."""
+    `listeners` see every step too (a viewer)."""
     actions = _Actions(on_step)
     start = time.perf_counter()
-    loop.run(robot, ExpertDriver(nudges=nudges), hz=control_hz, listeners=[actions, *listeners])
+    loop.run(robot, ExpertDriver(), hz=control_hz, listeners=[actions, *listeners])
     return _result(robot, np.array(actions.vectors, np.float32).reshape(-1, 7), time.perf_counter() - start)
 
 

@@ -14,10 +14,6 @@ with `--takeover CHECKPOINT` a trained policy drives each episode first and the 
 time drawn per seed, so the store gains demonstrations of recovering from where the policy goes wrong;
 with `--takeover-rewind SECONDS` instead, the policy drives the whole episode and, where it fails, the
 episode goes back to a moment drawn in the SECONDS before the failure and the expert takes over there.
-With `--nudge-every SECONDS` the expert's episodes are nudged (`panovine.sim.nudges`): about every SECONDS
-of straight growth one yaw joint is turned off the expert's target for a moment (enough to move the tip a
-few centimetres), the store keeping the expert's own targets, so that the demonstrations show the way
-back to them.
 `expert` measures the expert's success rate without rendering; with `--replay-from` it instead replays
 that seed's expert actions open loop in every episode (the replay baseline).
 """
@@ -89,7 +85,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                "back to a moment drawn per seed in the SECONDS before the failure began and the expert "
                                "takes over from there (nothing is recorded where the policy succeeds)")
     _layout_argument(collect)
-    _nudge_arguments(collect)
     _size_argument(collect, LEARNING_IMAGE_SIZE)
     add_rerun_arguments(collect)
     collect.set_defaults(func=run_collect)
@@ -102,7 +97,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     expert.add_argument("--replay-from", type=seed_arg, default=None, metavar="SEED",
                         help="replay this seed's expert actions open loop instead (that seed itself is skipped)")
     _layout_argument(expert)
-    _nudge_arguments(expert)
     expert.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     expert.add_argument("--out", type=Path, default=None, help="also write the JSON report to this file")
     expert.set_defaults(func=run_expert_command)
@@ -143,28 +137,6 @@ def _layout_argument(parser: argparse.ArgumentParser) -> None:
                         help="cycle: episode SEED takes layout number SEED of a cycle through every combination of "
                              "the scene's options (balanced episodes; --pick still forces a choice); "
                              "draw: each seed draws its own (default cycle)")
-
-
-def _nudge_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--nudge-every", type=positive_number, default=None, metavar="SECONDS",
-                        help="nudge the expert (DART-style): about every SECONDS of straight growth turn one yaw joint off "
-                             "its target for a moment; what is recorded stays the expert's own target (default: no nudges)")
-    parser.add_argument("--nudge-cm", type=positive_number, default=NUDGE_CM, metavar="CM",
-                        help=f"with --nudge-every: the farthest a nudge moves the tip sideways; each is drawn in "
-                             f"[CM/3, CM] (default {NUDGE_CM:g})")
-
-
-NUDGE_CM = 10.0
-
-
-def _nudges(args: argparse.Namespace, seed: int):
-    """The seed's nudges (None without --nudge-every): drawn from their own stream of the seed."""
-    if args.nudge_every is None:
-        return None
-    from panovine.sim.nudges import NudgeConfig, Nudges
-
-    config = NudgeConfig(every_s=args.nudge_every, tip_m=(args.nudge_cm / 300, args.nudge_cm / 100))
-    return Nudges(config, np.random.default_rng([seed, 11]))
 
 
 def _scene_arguments(parser: argparse.ArgumentParser) -> None:
@@ -240,10 +212,7 @@ def _record_episode(job: tuple, listeners=()) -> tuple[int, str, dict]:
         with writer.episode(task=robot.spec.name, seed=seed) as episode:
             info = {}
             if args.takeover is None:
-                nudges = _nudges(args, seed)
-                result = run_expert(robot, on_step=episode.add, listeners=listeners, nudges=nudges)
-                if nudges is not None:
-                    info = {"nudges": nudges.record()}
+                result = run_expert(robot, on_step=episode.add, listeners=listeners)
             elif args.takeover_rewind is not None:
                 back_s = float(draw.uniform(0.0, args.takeover_rewind))
                 rewind = run_rewind_takeover(robot, _takeover_policy(args.takeover), back_s, on_step=episode.add,
@@ -295,8 +264,6 @@ def run_collect(args: argparse.Namespace) -> int:
     check_rerun_arguments(args)
     if args.takeover is None and (args.takeover_within is not None or args.takeover_rewind is not None):
         raise UsageError("--takeover-within and --takeover-rewind need --takeover CHECKPOINT")
-    if args.takeover is not None and args.nudge_every is not None:
-        raise UsageError("--nudge-every nudges the expert's own episodes, not takeovers: drop one of --nudge-every, --takeover")
     if args.takeover is not None:
         _takeover_policy(args.takeover)  # a checkpoint that does not load fails here, before any episode
     probe = _robot(args, seeds[0], render=False, size=args.size)
@@ -356,8 +323,6 @@ def run_expert_command(args: argparse.Namespace) -> int:
     from panovine.app.rollouts import replay, run_expert
     if args.out is not None:
         output_arg("--out", args.out, suffixes=(".json",))
-    if args.nudge_every is not None and args.replay_from is not None:
-        raise UsageError("--nudge-every nudges the expert, not a replay: drop one of --nudge-every, --replay-from")
 
     seeds = [s for s in range(args.seed_start, args.seed_start + args.episodes) if s != args.replay_from]
     actions = None
@@ -369,13 +334,12 @@ def run_expert_command(args: argparse.Namespace) -> int:
     results = []
     for seed in progress_bar(seeds, desc="replay" if actions is not None else "expert", unit="episode", enabled=not args.json):
         robot = _robot(args, seed, render=False)
-        results.append(replay(robot, actions) if actions is not None else run_expert(robot, nudges=_nudges(args, seed)))
+        results.append(replay(robot, actions) if actions is not None else run_expert(robot))
     successes = sum(r.status.success for r in results)
     reasons = Counter(r.status.failure for r in results if not r.status.success)
     report = {
         "task": results[0].task if results else args.task,
         "mode": "replay" if actions is not None else "expert",
-        "nudge_every_s": args.nudge_every,
         "replay_from": args.replay_from,
         "episodes": len(results),
         "successes": successes,
