@@ -318,8 +318,10 @@ def main() -> None:
                 episodes, handover, seconds = TAKEOVER[task]
                 if args.quick:
                     episodes, seconds = 2, 1.0
+                # As many workers as the bench has jobs: the course's chain is the bench's long pole, and
+                # whatever still runs beside it takes turns on the cores instead of waiting for it.
                 chain.append(Job(["sim", "collect", "--task", scenes[task], "--episodes", str(episodes),
-                                  "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}",
+                                  "--seed-start", str(TAKEOVER_SEED_BASE), "--size", f"{size}x{size}", "--workers", str(args.jobs),
                                   "--takeover", str(run_dir[(method.name, task)] / "latest"), "--out", str(partial),
                                   handover, str(seconds)],
                                  out / "logs" / f"collect_{corrector.name}_{task}.log", aggregate, writes=partial,
