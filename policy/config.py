@@ -39,6 +39,12 @@ class ModelConfig:
     # Camera frame steps the policy encodes, the latest ones; None = obs_history. 1 halves the encoder's
     # work (and hides the views' own motion, the same shortcut through the images).
     image_history: int | None = None
+    # Sines and cosines of the normalised proprioception at F frequencies (pi * 2^0 .. pi * 2^(F-1)) beside
+    # the channels themselves, before the proprioception token's projection; 0 = the channels alone. In
+    # [-1, 1] a course body of 1.2 m and one of 1.56 m (where the first turn begins) differ by 0.14; at
+    # F = 8 the finest features repeat every 4 cm of body. On the course's privileged bound F = 8
+    # halved the falls into the gap (policy/README, "Fourier features of the proprioception").
+    proprio_fourier: int = 0
     action_horizon: int = 8  # T_p, predicted action steps at the policy rate
     # T_a: policy ticks each predicted chunk is followed before the next prediction, in evaluation and
     # deployment (their --execute-steps overrides it); None = the whole chunk. A policy asked again
@@ -241,6 +247,7 @@ def _validate(config, prefix: str) -> None:
         need(config.proprio_history is None or 1 <= config.proprio_history <= config.obs_history, "proprio_history", "must be in 1..obs_history or null")
         need(config.image_history is None or 1 <= config.image_history <= config.obs_history, "image_history", "must be in 1..obs_history or null")
         need(config.aux_loss_weight >= 0.0, "aux_loss_weight", "must be >= 0")
+        need(0 <= config.proprio_fourier <= 16, "proprio_fourier", "must be in 0..16")
         need(not config.aux_token or config.aux_loss_weight > 0.0, "aux_token", "needs aux_loss_weight > 0 (the head it reads is trained by that loss)")
     elif isinstance(config, DiffusionConfig):
         need(1 <= config.inference_steps <= config.train_steps, "inference_steps", "must be in [1, train_steps]")

@@ -131,6 +131,15 @@ class SinusoidalEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+def fourier_features(x: torch.Tensor, frequencies: int) -> torch.Tensor:
+    """(..., F_in) -> (..., F_in * (1 + 2 * frequencies)): x, then sin and cos of pi * 2^k * x for each
+    k < frequencies (`model.proprio_fourier`); x itself when frequencies is 0."""
+    if not frequencies:
+        return x
+    angles = x[..., None] * (math.pi * 2.0 ** torch.arange(frequencies, device=x.device, dtype=x.dtype))
+    return torch.cat([x, angles.sin().flatten(-2), angles.cos().flatten(-2)], dim=-1)
+
+
 class DiffusionPolicy(nn.Module):
     """Batch layout (what the data loader yields and the runner builds):
     frames (B, T_o, C, 3, H, W) uint8 RGB, revealed (B, T_o, C) bool, proprio (B, T_o, 7) absolute,
@@ -160,7 +169,8 @@ class DiffusionPolicy(nn.Module):
         # Per camera, so that which view sees the target (left or right of the body) reaches the head.
         self.aux_head = nn.Linear(num_cameras * width, aux_classes) if aux_classes and num_cameras else None
         self.aux_token_proj = nn.Linear(aux_classes, width) if model.aux_token and self.aux_head is not None else None
-        self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES, width)
+        self.proprio_fourier = model.proprio_fourier
+        self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES * (1 + 2 * model.proprio_fourier), width)
         self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding and num_cameras else None
         self.history_emb = nn.Parameter(torch.zeros(model.obs_history, width))
         self.time_mlp = nn.Sequential(SinusoidalEmbedding(width), nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width))
@@ -211,7 +221,7 @@ class DiffusionPolicy(nn.Module):
         masking unrevealed cameras."""
         batch, steps = proprio.shape[:2]
         recent = proprio[:, -self.proprio_history :]
-        obs = self.obs_normalizer.normalize(relative.proprio_features(recent))
+        obs = fourier_features(self.obs_normalizer.normalize(relative.proprio_features(recent)), self.proprio_fourier)
         parts = [self.proprio_proj(obs) + self.history_emb[None, -self.proprio_history :]]
         ignore = [torch.zeros(batch, self.proprio_history, dtype=torch.bool, device=proprio.device)]
         if self.num_cameras:

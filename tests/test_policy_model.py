@@ -15,7 +15,7 @@ from panovine.policy import relative
 from panovine.policy.checkpoint import CheckpointInfo, load_policy, load_train_state, save_checkpoint
 from panovine.policy.config import ConfigError, PolicyConfig, config_from_plain, load_config
 from panovine.policy.ema import EMA, ema_decay
-from panovine.policy.model import DiffusionPolicy, PolicyError, inference_timesteps
+from panovine.policy.model import DiffusionPolicy, PolicyError, fourier_features, inference_timesteps
 from panovine.policy.optim import lr_factor, make_optimizer, set_learning_rates
 from policy_support import TINY_MODEL
 
@@ -67,6 +67,7 @@ def test_presets_load_and_paper_values():
         ("model.emb_dim=102", "model.emb_dim: must be a positive multiple of heads"),
         ("train", "expected KEY=VALUE"),
         ("diffusion.prediction_type=x0", "diffusion.prediction_type: must be epsilon, sample or v_prediction"),
+        ("model.proprio_fourier=17", "model.proprio_fourier: must be in 0..16"),
     ],
 )
 def test_config_errors_name_the_key(override, message):
@@ -218,6 +219,39 @@ def test_shapes_through_the_whole_model_and_unrevealed_mask():
     assert not ignore.reshape(2, 2, 20)[:, :, -1].any()  # proprio tokens are never masked
     actions = policy.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0))
     assert actions.shape == (2, 8, 7) and torch.isfinite(actions).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(arrays(np.float32, (2, 3), elements=st.floats(-1, 1, width=32)), st.integers(0, 5))
+def test_fourier_features_are_the_channels_then_their_sines_and_cosines(x, frequencies):
+    out = fourier_features(torch.from_numpy(x), frequencies).numpy()
+    assert out.shape == (2, 3 * (1 + 2 * frequencies))
+    np.testing.assert_array_equal(out[:, :3], x)
+    for k in range(frequencies):
+        angle = np.pi * 2.0**k * x
+        np.testing.assert_allclose(out[:, 3 + k : 3 + 3 * frequencies : frequencies], np.sin(angle), atol=2e-5)
+        np.testing.assert_allclose(out[:, 3 + 3 * frequencies + k :: frequencies], np.cos(angle), atol=2e-5)
+
+
+def test_fourier_proprioception_tells_nearby_lengths_apart_and_trains():
+    """Two bodies whose lengths differ by 1 % of the normalised range: the proprioception token's input
+    moves by 0.01 without the Fourier features and by far more with them; their weights are trained."""
+    batch = random_batch(cameras=1)
+    spread = {}
+    for frequencies in (0, 8):
+        policy = fitted_policy(tiny_config(f"model.proprio_fourier={frequencies}"), cameras=1)
+        assert policy.proprio_proj.in_features == relative.PROPRIO_FEATURES * (1 + 2 * frequencies)
+        near = batch["proprio"].clone()
+        near[..., 0] += 0.01 * policy.obs_normalizer.half_range[0]
+
+        def token_input(proprio):
+            return fourier_features(policy.obs_normalizer.normalize(relative.proprio_features(proprio)), frequencies)
+
+        spread[frequencies] = (token_input(batch["proprio"]) - token_input(near)).abs().max().item()
+        policy.train()
+        policy(batch).backward()
+        assert policy.proprio_proj.weight.grad[:, -1].abs().sum() > 0  # the last (a cosine at F = 8) is trained
+    assert spread[0] == pytest.approx(0.01, rel=1e-3) and spread[8] > 20 * spread[0]
 
 
 def test_one_training_step_gives_finite_loss_and_changes_weights():
