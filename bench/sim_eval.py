@@ -16,8 +16,8 @@ each job's time).
 Methods:
 - expert: the scripted expert itself on the evaluation seeds (what the demonstrations show);
 - ours: the vision policy (19 cameras, steering/growth rebalancing, decision oversampling, the auxiliary
-  placement/side loss; on reach the latest proprioception, on course the last two and the loss head's
-  belief as a token);
+  placement/side loss; on reach the latest proprioception, on course the last two with Fourier
+  features and the loss head's belief as a token);
 - ours, every frame black: the same checkpoint, blind. A policy that sees must fall well below ours;
 - ours, held-out object (reach): the object no demonstration showed;
 - ours + expert takeover: correction data. Ours drives a fresh set of demonstration seeds and the
@@ -72,8 +72,11 @@ AUX_CHOICE = {"course": "end_side", "reach": "placement"}  # what the auxiliary 
 # the stop is a change of mode at the same state, and two steps show the mode. And the auxiliary head's
 # belief as a token (`model.aux_token`): on demonstrations plus corrections it finished 18/40 and 17/40
 # (training seeds 0, 1) against 8/40 without; on the 40 demonstrations alone 4/40 against 6/40, within
-# chance (policy/README, "The belief token, a second training seed").
-OURS_FOR_TASK = {"course": ("model.proprio_history=2", "model.aux_token=true"), "reach": ()}
+# chance (policy/README, "The belief token, a second training seed"). And Fourier features of the
+# proprioception (`model.proprio_fourier=8`): on the 40 demonstrations the privileged bound finished
+# 15/120 against 8/120 and fell into the gap 11 times against 47, ours 10/80 against 5/60 (policy/README,
+# "Fourier features of the proprioception"); the rows without cameras and without rebalancing get it too.
+OURS_FOR_TASK = {"course": ("model.proprio_history=2", "model.aux_token=true", "model.proprio_fourier=8"), "reach": ()}
 RESULTS = Path(__file__).parent / "results"
 
 

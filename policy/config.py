@@ -42,8 +42,8 @@ class ModelConfig:
     # Sines and cosines of the normalised proprioception at F frequencies (pi * 2^0 .. pi * 2^(F-1)) beside
     # the channels themselves, before the proprioception token's projection; 0 = the channels alone. In
     # [-1, 1] a course body of 1.2 m and one of 1.56 m (where the first turn begins) differ by 0.14; at
-    # F = 8 the finest features repeat every 4 cm of body. On the course's privileged bound F = 8
-    # halved the falls into the gap (policy/README, "Fourier features of the proprioception").
+    # F = 8 the finest features repeat every 4 cm of body. On the course F = 8 cut the privileged bound's
+    # falls into the gap from 47 to 11 of 120 (policy/README, "Fourier features of the proprioception").
     proprio_fourier: int = 0
     action_horizon: int = 8  # T_p, predicted action steps at the policy rate
     # T_a: policy ticks each predicted chunk is followed before the next prediction, in evaluation and
