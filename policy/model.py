@@ -3,7 +3,8 @@
 Observation tokens, per history step: one token per camera (the view embedding of an encoder shared by
 all cameras: the CLS token of a timm ViT, or the keypoints of the small CNN of `encoders.py`, projected
 to the model width, plus an optional learned per-camera embedding) and one proprioception token
-(absolute and relative channels, `relative.proprio_features`), each plus a learned history-step
+(absolute and relative channels, `relative.proprio_features`, normalised, with their sines and
+cosines at `model.proprio_fourier` octaves if set), each plus a learned history-step
 embedding. A time token (sinusoidal timestep embedding through an MLP) joins them. The denoiser is a
 pre-norm transformer decoder over the T_p action tokens that cross-attends to those observation tokens
 and predicts the noise (epsilon).
