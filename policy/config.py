@@ -111,12 +111,6 @@ class DataConfig:
     # Decision oversampling: a steering window whose joint targets were still at rest over its
     # observations (the window where a turn begins) is drawn this many times as often as the others.
     decisive_weight: float = 1.0
-    # Rows: a window joins the steering pool (and counts as decisive) when a window within this many rows
-    # of it in its episode does; 0 = by its own chunk alone. A weight that depends on the chunk drawn
-    # tilts the learned p(chunk | observation) toward the weighted chunks: where the demonstrations turn
-    # a moment later or not at all, the policy turns now. Spread over the rows around a turn, the weight
-    # becomes one of where the body is, and both kinds of chunk drawn there keep their odds.
-    balance_span: int = 0
     aux_choice: str | None = None  # scene choice whose option the auxiliary loss predicts (model.aux_loss_weight)
     # The privileged upper bound: the policy reads the episode's scene vector (choices, offsets, object
     # positions) instead of any camera. Never set for a vision policy: its input is the point of the row.
@@ -272,7 +266,6 @@ def _validate(config, prefix: str) -> None:
         need(config.rebalance_ratio is None or 0.0 < config.rebalance_ratio < 1.0, "rebalance_ratio", "must be in (0, 1) or null")
         need(config.cameras is None or len(set(config.cameras)) == len(config.cameras), "cameras", "must be a list of distinct indices ([] = proprioception only) or null")
         need(config.decisive_weight >= 1.0, "decisive_weight", "must be >= 1")
-        need(config.balance_span >= 0, "balance_span", "must be >= 0")
         need(not (config.privileged and config.cameras != ()), "privileged", "needs data.cameras=[] (the privileged policy sees no camera)")
         need(config.num_workers >= 0, "num_workers", "must be >= 0")
     elif isinstance(config, TrainConfig):

@@ -65,21 +65,6 @@ def is_decisive(commanded_then: np.ndarray, action_windows: np.ndarray, threshol
     return (np.abs(chunk - continued).max(axis=1) > threshold).any(axis=-1)
 
 
-def spread(mask: np.ndarray, episode: np.ndarray, rows: int) -> np.ndarray:
-    """(W,) bool over consecutive windows -> True also within `rows` windows of a True one of the same
-    episode (`episode` (W,) holds each window's episode; an episode's windows are consecutive)."""
-    if rows == 0 or not mask.any():
-        return mask.copy()
-    hits = np.flatnonzero(mask)
-    out = np.zeros_like(mask)
-    for offset in range(-rows, rows + 1):
-        near = hits + offset
-        ok = (near >= 0) & (near < len(mask))
-        near, source = near[ok], hits[ok]
-        out[near[episode[near] == episode[source]]] = True
-    return out
-
-
 @dataclass(frozen=True)
 class Windows:
     obs_rows: np.ndarray  # (W, T_o) store rows of the observations
@@ -103,15 +88,13 @@ def make_windows(episodes: list[EpisodeInfo], selected: list[int], actions: np.n
         empty = np.zeros((0, model.obs_history), np.int64)
         none = np.zeros(0, bool)
         return Windows(empty, np.zeros((0, model.action_horizon), np.int64), np.zeros(0, np.int64), none, none)
-    obs_rows, action_rows, episode = np.concatenate(obs_parts), np.concatenate(action_parts), np.concatenate(episode_parts)
-    steering = is_steering(actions[action_rows], data.steering_threshold)
-    decisive = is_decisive(actions[obs_rows], actions[action_rows], data.steering_threshold)
+    obs_rows, action_rows = np.concatenate(obs_parts), np.concatenate(action_parts)
     return Windows(
         obs_rows=obs_rows,
         action_rows=action_rows,
-        episode=episode,
-        steering=spread(steering, episode, data.balance_span),
-        decisive=spread(decisive, episode, data.balance_span),
+        episode=np.concatenate(episode_parts),
+        steering=is_steering(actions[action_rows], data.steering_threshold),
+        decisive=is_decisive(actions[obs_rows], actions[action_rows], data.steering_threshold),
     )
 
 

@@ -7,13 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
-from hypothesis import strategies as st
 
 from panovine.policy import relative
 from panovine.policy.checkpoint import CheckpointInfo, load_policy, save_checkpoint
 from panovine.policy.config import ConfigError, load_config
-from panovine.policy.dataset import WindowSampler, is_decisive, load_policy_data, spread
+from panovine.policy.dataset import WindowSampler, is_decisive, load_policy_data
 from panovine.policy.encoders import ConvEncoder, SpatialSoftmax
 from panovine.policy.model import DiffusionPolicy, PolicyError
 from panovine.policy.synthetic import first_turn_sign, write_synthetic_store
@@ -115,27 +113,6 @@ def test_sampler_draws_decisive_windows_as_often_as_their_weight_says():
     assert 12 < per_window[:2].mean() / per_window[2:10].mean() < 18  # inside the steering pool
     assert 12 < per_window[10] / per_window[11:].mean() < 18  # and inside the growth pool
     assert abs(steering[np.concatenate(draws)].mean() - 0.5) < 0.02  # the steering share is untouched
-
-
-@given(st.lists(st.booleans(), min_size=1, max_size=40), st.lists(st.integers(1, 6), min_size=1, max_size=6),
-       st.integers(0, 5))
-def test_spread_marks_the_windows_near_a_marked_one_of_their_episode(mask, episode_lengths, rows):
-    episode = np.repeat(np.arange(len(episode_lengths)), episode_lengths)[: len(mask)]
-    mask = np.array(mask[: len(episode)])
-    spread_mask = spread(mask, episode, rows)
-    for i in range(len(mask)):
-        near = [j for j in range(len(mask)) if abs(i - j) <= rows and episode[j] == episode[i] and mask[j]]
-        assert spread_mask[i] == bool(near)
-
-
-def test_balance_span_spreads_the_pools_over_the_rows_around_a_turn(store):
-    plain = load_policy_data(load_config("sim-cnn", [f"data.store={store}", "data.val_fraction=0"])).train.windows
-    spread_out = load_policy_data(load_config("sim-cnn", [f"data.store={store}", "data.val_fraction=0", "data.balance_span=4"])).train.windows
-    np.testing.assert_array_equal(spread_out.steering, spread(plain.steering, plain.episode, 4))
-    np.testing.assert_array_equal(spread_out.decisive, spread(plain.decisive, plain.episode, 4))
-    assert plain.steering.sum() < spread_out.steering.sum() < len(plain)
-    with pytest.raises(ConfigError, match="balance_span"):
-        load_config("sim-cnn", ["data.balance_span=-1"])
 
 
 # --- auxiliary loss, proprioception only, privileged ---------------------------------------------
