@@ -84,6 +84,11 @@ _OFF_WAY = 0.2  # m a body point may lie from the expert's own body at that leng
 _ON_WAY = 0.08  # m: a body point this close to the expert's still lies on its way (where a retraction stops)
 _REWAY_MIN = 0.1  # m: a shorter retraction than this is not worth it (the plan's aims correct that much)
 _RETRACTED_WITHIN = 0.01  # m: a retraction this close to its length is done (the spool closes in on its target)
+# m: a retraction's spool target leads the body back by this much (as an operator retracts with the stick),
+# enough for the tip's full retraction speed. One target metres below the odometer, held for the whole way
+# back, stretched a policy's action normaliser over the way back: trained on such corrections, the growth
+# commands shrank into the denoiser's noise and the policy stood still (policy/README, "Way backs").
+_RETRACT_LEAD = 0.05
 
 
 @dataclass(frozen=True)
@@ -253,7 +258,7 @@ class ScriptedExpert:
                         self._rejoin(step.joints)
                     self._next()
                     continue
-                length = self._retract_to
+                length = max(self._retract_to, physics.length + physics.slack - _RETRACT_LEAD)
                 break
             if isinstance(step, GrowUntil):
                 if self._grown_enough(step):
@@ -350,7 +355,7 @@ class ScriptedExpert:
             self.begin_lengths.setdefault(plan_index, self.physics.length)
         self._step_started = self.physics.t
         self._step_length = self.physics.length
-        if isinstance(step, Retract):  # one spool target for the whole way back, as an operator would set it
+        if isinstance(step, Retract):  # where the spool stops: the way back's end
             self._retract_to = max(self.physics.odometer_length - step.length, 0.0)
         self._corrections = 0
         self._stalled_since = None

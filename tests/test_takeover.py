@@ -328,13 +328,17 @@ def test_a_course_takeover_of_a_body_gone_astray_retracts_to_where_it_left_the_w
         way_back = astray - resumed.step.length
         spool = robot.physics.odometer_length
         assert abs(way_back - straight_on[turn, 0]) < 0.15  # back to about where the turn was due
-        result = run_takeover(robot, ReplayController(np.zeros((0, 7), np.float32), 15.0, 0.2), at_s=0.0)
+        odometer = []
+        result = run_takeover(robot, ReplayController(np.zeros((0, 7), np.float32), 15.0, 0.2), at_s=0.0,
+                              on_step=lambda obs, action: odometer.append(obs.proprio.base_length))
     assert result.status.success, result.status
-    # The way back is one spool target, held until the body is back: what is recorded is what an operator sets.
-    retracting = result.actions[: int(np.argmax(result.actions[:, 0] > result.actions[0, 0] + 1e-6))]
-    assert len(retracting) > 15 and np.allclose(retracting[:, 0], retracting[0, 0], atol=1e-4)
-    assert retracting[0, 0] == pytest.approx(spool - (astray - way_back), abs=1e-4)
-    assert result.actions[:, 0].min() >= retracting[0, 0] - 1e-4
+    # The way back's spool targets lead the body back a few centimetres at a time, as an operator retracts
+    # with the stick, down to the way back's end and never below it: what a policy can learn to do.
+    end = spool - (astray - way_back)
+    lead = result.actions[:, 0] - np.array(odometer)
+    back = int(np.argmax(result.actions[:, 0] <= end + 1e-4))
+    assert back > 15 and np.all(lead[:back] < -0.01) and np.all(lead[:back] > -0.08)
+    assert result.actions[:, 0].min() == pytest.approx(end, abs=1e-4)
     assert result.actions[:, 1].min() < np.deg2rad(-40)  # and turned into the branch
 
 
