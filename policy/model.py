@@ -51,6 +51,11 @@ from .images import ImagePipeline
 from .normalizer import RangeNormalizer
 
 CNN_ENCODER = "cnn"
+# A spool target this far from the odometer is more than a chunk of growth could cover: a store that
+# holds such targets (a rewind round's way backs once held targets 3.5 m below) stretches the action
+# normaliser's length range until growing and holding differ by a few hundredths (policy/README, "A way
+# back the action normaliser could not hold"). Training warns of them.
+FAR_LENGTH_TARGET_M = 1.0
 _CNN_MEAN_STD = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)  # from scratch: map [0, 1] to [-1, 1]
 
 
@@ -327,13 +332,21 @@ class DiffusionPolicy(nn.Module):
         rel = self.action_normalizer.unnormalize(x)
         return relative.actions_to_absolute(rel, relative.reference(proprio), self.joints_relative)
 
-    def fit_normalizers(self, proprio_windows: np.ndarray, action_windows: np.ndarray, privileged: np.ndarray | None = None) -> None:
+    def fit_normalizers(self, proprio_windows: np.ndarray, action_windows: np.ndarray, privileged: np.ndarray | None = None) -> list[str]:
         """Fit once on all training windows: proprio (N, T_o, 7) and actions (N, T_p, 7), absolute, and
-        the privileged policy's scene vectors (M, P)."""
+        the privileged policy's scene vectors (M, P). Returns warnings about the data (none: all well)."""
         self.obs_normalizer.fit(relative.proprio_features(np.asarray(proprio_windows)[:, -self.proprio_history :]))
-        self.action_normalizer.fit(relative.actions_to_relative(action_windows, relative.reference(proprio_windows), self.joints_relative))
+        actions = relative.actions_to_relative(action_windows, relative.reference(proprio_windows), self.joints_relative)
+        self.action_normalizer.fit(actions)
         if self.privileged_normalizer is not None:
             self.privileged_normalizer.fit(privileged)
+        lead = np.asarray(actions)[..., 0]
+        far = np.abs(lead) > FAR_LENGTH_TARGET_M
+        if not far.any():
+            return []
+        return [f"{int(far.sum())} of {far.size} spool targets lie more than {FAR_LENGTH_TARGET_M} m from the odometer "
+                f"(from {lead.min():+.2f} to {lead.max():+.2f} m): the action normaliser maps that whole span onto "
+                "[-1, 1], which squeezes growing and holding together; look for the episodes that command them"]
 
     def parameter_groups(self) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
         """(backbone parameters, everything else): they train at different learning rates."""

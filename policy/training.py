@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -187,7 +188,10 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
         load_weights(policy, latest / "model.safetensors")
         start_epoch, step = info.epoch, info.step
     else:
-        policy.fit_normalizers(*data.normalizer_samples())
+        for warning in policy.fit_normalizers(*data.normalizer_samples()):
+            if env.is_main:
+                print(f"warning: {warning}", file=sys.stderr)
+                log.write(event="warning", text=warning)
     policy.to(target).train()
     optimizer = make_optimizer(policy, config.train)
     ema = EMA(policy, config.train.ema_power, config.train.ema_max_decay, step=step) if env.is_main else None

@@ -254,6 +254,20 @@ def test_fourier_proprioception_tells_nearby_lengths_apart_and_trains():
     assert spread[0] == pytest.approx(0.01, rel=1e-3) and spread[8] > 20 * spread[0]
 
 
+def test_spool_targets_far_from_the_odometer_are_reported_and_near_ones_are_not():
+    rng = np.random.default_rng(0)
+    proprio = np.zeros((400, 2, 7), np.float32)
+    proprio[..., 0] = rng.uniform(0.5, 3.0, (400, 1))  # the odometer
+    actions = proprio[:, -1:, :] + rng.uniform(-0.3, 0.3, (400, 8, 7)).astype(np.float32)
+    policy = DiffusionPolicy(tiny_config(), num_cameras=19)
+    assert policy.fit_normalizers(proprio, actions) == []
+    far = actions.copy()
+    far[:2, :, 0] -= 3.5  # a way back holding its target metres below the odometer
+    warnings = policy.fit_normalizers(proprio, far)
+    assert len(warnings) == 1 and warnings[0].startswith("16 of 3200 spool targets") and "from -3.7" in warnings[0]
+    assert policy.action_normalizer.center[0].item() < -1.5  # fitted on every target all the same
+
+
 def test_one_training_step_gives_finite_loss_and_changes_weights():
     policy = fitted_policy().train()
     optimizer = make_optimizer(policy, policy.config.train)

@@ -37,7 +37,8 @@ def test_train_cli_writes_checkpoint_log_and_validation_loss(store, tmp_path, ca
     for override in [*TINY, "train.epochs=2"]:
         args += ["--set", override]
     assert main(args) == 0
-    assert "checkpoint" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "checkpoint" in printed.out and "warning" not in printed.err  # no target stretches its channel
     log = read_log(run)
     start, *epochs, end = log
     assert start["event"] == "start" and start["train_episodes"] == 2 and start["val_episodes"] == 1
