@@ -230,12 +230,9 @@ def _record_episode(job: tuple, listeners=()) -> tuple[int, str, dict]:
                 if not result.steps:  # the policy ended the episode before the handover: nothing to learn from
                     episode.discard()
                     return seed, None, {"success": None, "failure": NO_HANDOVER, "wall": result.wall_seconds}
-            # slack_m: the odometer's excess over the deployed length (the base's buckles) at the end, the
-            # label of the policy's auxiliary length loss; the expert's demonstrations never buckle, so it
-            # holds for all their rows.
             info = {"failure": result.status.failure, "duration_s": round(result.status.t, 3),
                     "layout": result.picks, "buckles": result.buckles, "renderer": robot.render_backend,
-                    "scene_vector": robot.scene_vector().tolist(), "slack_m": round(float(robot.physics.slack), 5), **info}
+                    "scene_vector": robot.scene_vector().tolist(), **info}
             episode.finish(success=result.status.success, info=info)
     return seed, part, {"success": result.status.success, "failure": result.status.failure, "wall": result.wall_seconds}
 

@@ -64,15 +64,9 @@ class ModelConfig:
     # (e.g. the reach target's placement) from the view features; 0 = off. Its label is never needed at
     # inference (see aux_token for the one use of the head there).
     aux_loss_weight: float = 0.0
-    # Training only: weight of an auxiliary regression of the deployed length (the odometer less the
-    # episode's recorded `slack_m`, which the simulator's stores hold) from the same view features; 0 =
-    # off. The odometer reads the base's buckle as growth, so it misplaces the body by up to 0.2 m;
-    # where the body is along its way is what the views show (policy/README, "Where the body is").
-    aux_length_weight: float = 0.0
-    # The auxiliary heads' beliefs (the choice head's softmax over the options, the length head's
-    # estimate; gradients stopped) join the decoder's observation tokens as one token, so that the
-    # actions can follow what the views show; the heads then run at inference too, on the latest views
-    # (never on a label). Needs aux_loss_weight > 0 or aux_length_weight > 0.
+    # The auxiliary head's belief (its softmax over the options, gradient stopped) joins the decoder's
+    # observation tokens, so that the actions can follow the choice the views show; the head then runs
+    # at inference too, on the latest views (never on a label). Needs aux_loss_weight > 0.
     aux_token: bool = False
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
 
@@ -253,10 +247,8 @@ def _validate(config, prefix: str) -> None:
         need(config.proprio_history is None or 1 <= config.proprio_history <= config.obs_history, "proprio_history", "must be in 1..obs_history or null")
         need(config.image_history is None or 1 <= config.image_history <= config.obs_history, "image_history", "must be in 1..obs_history or null")
         need(config.aux_loss_weight >= 0.0, "aux_loss_weight", "must be >= 0")
-        need(config.aux_length_weight >= 0.0, "aux_length_weight", "must be >= 0")
         need(0 <= config.proprio_fourier <= 16, "proprio_fourier", "must be in 0..16")
-        need(not config.aux_token or config.aux_loss_weight > 0.0 or config.aux_length_weight > 0.0, "aux_token",
-             "needs aux_loss_weight > 0 or aux_length_weight > 0 (the heads it reads are trained by those losses)")
+        need(not config.aux_token or config.aux_loss_weight > 0.0, "aux_token", "needs aux_loss_weight > 0 (the head it reads is trained by that loss)")
     elif isinstance(config, DiffusionConfig):
         need(1 <= config.inference_steps <= config.train_steps, "inference_steps", "must be in [1, train_steps]")
         need(config.timestep_spacing in ("leading", "trailing", "linspace"), "timestep_spacing", "must be leading, trailing or linspace")

@@ -15,10 +15,8 @@ and the views must. They are drawn `decisive_weight` times as often as the other
 Validation is never rebalanced.
 
 Episode-level inputs, read from each episode's `info` only when a config asks for them: the scene
-vector (`scene_vector`, for the privileged upper bound), the option of one scene choice
-(`layout[aux_choice]`, the label of the auxiliary loss) and the odometer's excess over the deployed
-length (`slack_m`, the label of the auxiliary length loss: the latest step's odometer less it). The
-labels train heads only; no policy reads them as input.
+vector (`scene_vector`, for the privileged upper bound) and the option of one scene choice
+(`layout[aux_choice]`, the label of the auxiliary loss). A vision policy's samples carry neither.
 
 Loading: the store's low-dimensional arrays (a few floats per frame) are read once; frames are read and
 JPEG-decoded per sample in the DataLoader workers, each of which opens its own `EpisodeStore` on first
@@ -120,14 +118,13 @@ class EpisodeInputs:
     privileged: np.ndarray | None = None  # (E, P) scene vectors, float32
     aux_label: np.ndarray | None = None  # (E,) option index of data.aux_choice, -1 unknown
     aux_options: tuple[str, ...] = ()
-    slack: np.ndarray | None = None  # (E,) m, the odometer's excess over the deployed length, NaN unknown
 
 
 class WindowDataset(Dataset):
     """Samples: frames (I, C, 3, H, W) uint8 of the latest I = image_history steps (only with cameras),
     revealed (T_o, C) bool, proprio
-    (T_o, 7) and actions (T_p, 7) float32, absolute; `privileged` (P,), `aux_label` () and
-    `deployed_length` () (m, at the latest step; NaN unknown) only when `episode_inputs` holds them."""
+    (T_o, 7) and actions (T_p, 7) float32, absolute; `privileged` (P,) and `aux_label` () only when
+    `episode_inputs` holds them."""
 
     def __init__(
         self, store_path: str, windows: Windows, cameras: tuple[int, ...], proprio: np.ndarray, actions: np.ndarray,
@@ -170,9 +167,6 @@ class WindowDataset(Dataset):
             sample["privileged"] = torch.from_numpy(self.episode_inputs.privileged[episode])
         if self.episode_inputs.aux_label is not None:
             sample["aux_label"] = torch.tensor(int(self.episode_inputs.aux_label[episode]))
-        if self.episode_inputs.slack is not None:  # at the latest step, as the views see it
-            deployed = self.proprio[obs_rows[-1], 0] - self.episode_inputs.slack[episode]
-            sample["deployed_length"] = torch.tensor(deployed, dtype=torch.float32)
         return sample
 
 
@@ -300,13 +294,7 @@ def episode_inputs(episodes: list[EpisodeInfo], config: PolicyConfig) -> Episode
         if not options:
             raise PolicyError(f"data.aux_choice: no episode records the scene choice {choice!r}")
         aux_label = np.array([options.index(p) if p is not None else -1 for p in picked], np.int64)
-    slack = None
-    if config.model.aux_length_weight > 0:
-        slack = np.array([ep.info.get("slack_m", np.nan) for ep in episodes], np.float32)
-        if np.isnan(slack).all():
-            raise PolicyError("model.aux_length_weight > 0: no episode records slack_m (the simulator's `panovine sim collect` "
-                              "does; a real robot's store cannot)")
-    return EpisodeInputs(privileged, aux_label, options, slack)
+    return EpisodeInputs(privileged, aux_label, options)
 
 
 def load_policy_data(config: PolicyConfig) -> PolicyData:

@@ -14,10 +14,8 @@ upper bound (`data.privileged`) adds one token of the episode's scene vector and
 Black frames (hidden, dead or dropped cameras) all share one encoder pass: they are the same image.
 The auxiliary head (`model.aux_loss_weight`) classifies a scene choice from the latest step's view
 embeddings, camera by camera, so that the encoder is rewarded for seeing the target; its label is used
-only in training. A second head (`model.aux_length_weight`) regresses the deployed length from the same
-embeddings (the odometer misreads it by the base's buckle; the label comes from the simulator). With
-`model.aux_token` the heads' beliefs (the softmax, the length estimate; gradients stopped) are one more
-observation token, computed from the views at inference as in training.
+only in training. With `model.aux_token` its belief (softmax, gradient stopped) is one more observation
+token, computed from the views at inference as in training.
 
 Noise schedule: diffusers `DDIMScheduler`, squared-cosine betas, 50 training steps. Inference takes 16
 steps with `timestep_spacing="trailing"`, visiting t = 49, 46, 43, 40, 37, 33, 30, 27, 24, 21, 18, 15, 11,
@@ -174,11 +172,9 @@ class DiffusionPolicy(nn.Module):
             self.view_proj = nn.Linear(self.backbone.num_features, width)
         self.privileged_proj = nn.Linear(privileged_dim, width) if privileged_dim else None
         self.privileged_normalizer = RangeNormalizer(privileged_dim) if privileged_dim else None
-        # Per camera, so that which view sees the target (left or right of the body) reaches the heads.
+        # Per camera, so that which view sees the target (left or right of the body) reaches the head.
         self.aux_head = nn.Linear(num_cameras * width, aux_classes) if aux_classes and num_cameras else None
-        self.aux_length_head = nn.Linear(num_cameras * width, 1) if model.aux_length_weight > 0 and num_cameras else None
-        beliefs = (aux_classes if self.aux_head is not None else 0) + (1 if self.aux_length_head is not None else 0)
-        self.aux_token_proj = nn.Linear(beliefs, width) if model.aux_token and beliefs else None
+        self.aux_token_proj = nn.Linear(aux_classes, width) if model.aux_token and self.aux_head is not None else None
         self.proprio_fourier = model.proprio_fourier
         self.proprio_proj = nn.Linear(relative.PROPRIO_FEATURES * (1 + 2 * model.proprio_fourier), width)
         self.camera_emb = nn.Parameter(torch.zeros(num_cameras, width)) if model.camera_embedding and num_cameras else None
@@ -242,7 +238,8 @@ class DiffusionPolicy(nn.Module):
             ignore.insert(0, ~revealed[:, -self.image_history :].bool().reshape(batch, -1))
         single = []  # one token each, always attended to
         if self.aux_token_proj is not None:
-            single.append(self.aux_token_proj(self.aux_beliefs(frame_features[:, -1], revealed[:, -1])))
+            belief = self.aux_logits(frame_features[:, -1], revealed[:, -1]).softmax(dim=-1).detach()
+            single.append(self.aux_token_proj(belief))
         if self.privileged_proj is not None:
             if privileged is None:
                 raise PolicyError("this policy is the privileged upper bound: it needs the scene vector")
@@ -291,8 +288,6 @@ class DiffusionPolicy(nn.Module):
         loss = F.mse_loss(self.denoise(noisy, timesteps, tokens, ignore), self._denoiser_target(target, noise, timesteps))
         if self.training and self.aux_head is not None:
             loss = loss + self.config.model.aux_loss_weight * self.aux_loss(features, batch["revealed"], batch["aux_label"])
-        if self.training and self.aux_length_head is not None:
-            loss = loss + self.config.model.aux_length_weight * self.aux_length_loss(features, batch["revealed"], batch["deployed_length"])
         return loss
 
     def _denoiser_target(self, clean: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
@@ -304,33 +299,14 @@ class DiffusionPolicy(nn.Module):
             return clean
         return self.scheduler.get_velocity(clean, noise, timesteps)
 
-    def _aux_views(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
-        """What the auxiliary heads read: one step's view embeddings (B, C, D_enc) projected, camera by
-        camera, hidden cameras zeroed by `revealed` (B, C) -> (B, C * D)."""
+    def aux_logits(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
+        """The auxiliary head's logits (B, options) from one step's view embeddings (B, C, D_enc), camera
+        by camera (hidden cameras zeroed by `revealed` (B, C))."""
         views = self.view_proj(view_features)
         if self.camera_emb is not None:
             views = views + self.camera_emb[None]
         views = views * revealed.to(views.dtype)[..., None]
-        return views.flatten(1)
-
-    def aux_logits(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
-        """The auxiliary head's logits (B, options) from one step's view embeddings (B, C, D_enc)."""
-        return self.aux_head(self._aux_views(view_features, revealed))
-
-    def aux_length(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
-        """The length head's estimate (B,) of the deployed length, in the normalised units of the
-        proprioception's absolute base-length channel, from one step's view embeddings (B, C, D_enc)."""
-        return self.aux_length_head(self._aux_views(view_features, revealed))[:, 0]
-
-    def aux_beliefs(self, view_features: torch.Tensor, revealed: torch.Tensor) -> torch.Tensor:
-        """What the belief token carries (B, options [+ 1]): the choice head's softmax, then the length
-        head's estimate, gradients stopped (the token must not teach the heads to serve the decoder)."""
-        parts = []
-        if self.aux_head is not None:
-            parts.append(self.aux_logits(view_features, revealed).softmax(dim=-1))
-        if self.aux_length_head is not None:
-            parts.append(self.aux_length(view_features, revealed)[:, None])
-        return torch.cat(parts, dim=-1).detach()
+        return self.aux_head(views.flatten(1))
 
     def aux_loss(self, features: torch.Tensor, revealed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """Cross-entropy of the scene choice predicted from the latest step's view embeddings (label -1:
@@ -339,16 +315,6 @@ class DiffusionPolicy(nn.Module):
         if bool((labels >= 0).any()):
             return F.cross_entropy(logits, labels, ignore_index=-1)
         return logits.sum() * 0.0
-
-    def aux_length_loss(self, features: torch.Tensor, revealed: torch.Tensor, deployed: torch.Tensor) -> torch.Tensor:
-        """MSE of the deployed length (B,) m estimated from the latest step's view embeddings, in the
-        units of the normalised base-length channel (NaN: unknown, ignored)."""
-        estimate = self.aux_length(features[:, -1], revealed[:, -1])
-        known = ~torch.isnan(deployed)
-        if not bool(known.any()):
-            return estimate.sum() * 0.0
-        target = (deployed[known] - self.obs_normalizer.center[0]) / self.obs_normalizer.half_range[0]
-        return F.mse_loss(estimate[known], target.to(estimate.dtype))
 
     # --- inference ------------------------------------------------------------------------------
     @torch.no_grad()

@@ -3,8 +3,7 @@ must not depend on the simulator: the body grows steadily and steers in a few sp
 (like a teleoperator), cameras reveal with length, and each camera's frame shows a bar whose position
 follows the commanded steering, so images carry the information the actions need. Each episode's
 info names the side of its first turn as a scene choice (`layout: {side: left|right}`) and carries a
-matching `scene_vector` and a `slack_m` of 0.05 m per episode index, like the simulator's episodes
-(auxiliary labels, the privileged policy).
+matching `scene_vector`, like the simulator's episodes (auxiliary labels, the privileged policy).
 """
 
 from __future__ import annotations
@@ -68,5 +67,5 @@ def write_synthetic_store(path: str | Path, episodes: int = 2, frames: int = 40,
                     recording.add(obs, action)
                 sign = first_turn_sign(seed + e)
                 layout = {"side": "left" if sign > 0 else "right"}
-                recording.finish(success=True, info={"layout": layout, "scene_vector": [sign, 0.5], "slack_m": 0.05 * e})
+                recording.finish(success=True, info={"layout": layout, "scene_vector": [sign, 0.5]})
     return Path(path)

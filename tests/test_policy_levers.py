@@ -4,8 +4,6 @@ relative, the proprioception-only and privileged rows and the privileged input's
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -13,8 +11,7 @@ import torch
 from panovine.policy import relative
 from panovine.policy.checkpoint import CheckpointInfo, load_policy, save_checkpoint
 from panovine.policy.config import ConfigError, load_config
-from panovine.episodes import EpisodeStore
-from panovine.policy.dataset import WindowSampler, episode_inputs, is_decisive, load_policy_data
+from panovine.policy.dataset import WindowSampler, is_decisive, load_policy_data
 from panovine.policy.encoders import ConvEncoder, SpatialSoftmax
 from panovine.policy.model import DiffusionPolicy, PolicyError
 from panovine.policy.synthetic import first_turn_sign, write_synthetic_store
@@ -174,69 +171,6 @@ def test_auxiliary_token_conditions_the_actions_on_the_heads_belief_only(store, 
                           aux_classes=data.aux_classes)
     reloaded, _ = load_policy(save_checkpoint(tmp_path / "latest", info, policy), use_ema=False)
     torch.testing.assert_close(reloaded.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0)), right)
-
-
-def test_auxiliary_length_is_the_odometer_less_the_recorded_slack_and_trains_the_encoder(store):
-    config = load_config("sim-cnn", [*CNN, *TINY_TRAINING, f"data.store={store}", "data.val_fraction=0",
-                                     "model.aux_length_weight=1.0"])
-    data = load_policy_data(config)
-    torch.testing.assert_close(data.episode_inputs.slack, torch.tensor([0.0, 0.05, 0.1, 0.15]).numpy())
-    for index in (0, len(data.train) - 1):
-        sample, episode = data.train[index], data.train.windows.episode[index]
-        assert sample["deployed_length"].item() == pytest.approx(sample["proprio"][-1, 0].item() - 0.05 * episode, abs=1e-6)
-    policy = _fitted(config, data).train()
-    assert policy.aux_head is None and policy.aux_token_proj is None
-    batch = _batch(data)
-    policy(batch).backward()
-    assert policy.aux_length_head.weight.grad.abs().sum() > 0
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.backbone.parameters())
-    # the loss is the head's error in the normalised base-length units, and ignores unknown labels
-    features = policy.encode_frames(batch["frames"])
-    with torch.no_grad():
-        estimate = policy.aux_length(features[:, -1], batch["revealed"][:, -1])
-        target = policy.obs_normalizer.normalize(relative.proprio_features(batch["proprio"]))[:, -1, 0]
-        target = target - 0.05 * torch.as_tensor(data.train.windows.episode[:6]) / policy.obs_normalizer.half_range[0]
-        assert policy.aux_length_loss(features, batch["revealed"], batch["deployed_length"]).item() == pytest.approx(
-            (estimate - target).square().mean().item(), rel=1e-4)
-        unknown = batch["deployed_length"].clone()
-        unknown[1:] = float("nan")
-        assert policy.aux_length_loss(features, batch["revealed"], unknown).item() == pytest.approx((estimate[0] - target[0]).square().item(), rel=1e-4)
-
-
-def test_belief_token_carries_the_length_estimate_beside_the_choice(store):
-    config = load_config("sim-cnn", [*CNN, *TINY_TRAINING, f"data.store={store}", "data.val_fraction=0", "model.aux_loss_weight=1.0",
-                                     "data.aux_choice=side", "model.aux_length_weight=1.0", "model.aux_token=true"])
-    data = load_policy_data(config)
-    policy = _fitted(config, data).eval()
-    assert policy.aux_token_proj.in_features == data.aux_classes + 1
-    batch = _batch(data)
-    features = policy.encode_frames(batch["frames"])
-    beliefs = policy.aux_beliefs(features[:, -1], batch["revealed"][:, -1])
-    assert beliefs.shape == (6, 3) and not beliefs.requires_grad
-    torch.testing.assert_close(beliefs[:, :2].sum(dim=1), torch.ones(6))
-    # a length head that reads farther gives other actions from the same noise
-    def predict():
-        return policy.predict_actions(features, batch["proprio"], batch["revealed"], torch.Generator().manual_seed(0))
-    with torch.no_grad():
-        policy.aux_length_head.weight.zero_()
-        policy.aux_length_head.bias.fill_(-1.0)
-        near = predict()
-        policy.aux_length_head.bias.fill_(1.0)
-        assert (predict() - near).abs().max() > 1e-4
-    # only the length head: a token of one channel
-    alone = load_config("sim-cnn", [*CNN, f"data.store={store}", "model.aux_length_weight=1.0", "model.aux_token=true"])
-    assert DiffusionPolicy(alone, num_cameras=len(data.cameras)).aux_token_proj.in_features == 1
-
-
-def test_auxiliary_length_loss_needs_episodes_that_record_the_slack(store):
-    config = load_config("sim-cnn", [f"data.store={store}", "model.aux_length_weight=1.0"])
-    episodes = EpisodeStore(store).episodes
-    unrecorded = [dataclasses.replace(e, info={k: v for k, v in e.info.items() if k != "slack_m"}) for e in episodes]
-    with pytest.raises(PolicyError, match="slack_m"):
-        episode_inputs(unrecorded, config)
-    # a store with some episodes recorded (a real robot's beside the simulator's): the others are unknown
-    slack = episode_inputs([unrecorded[0], *episodes[1:]], config).slack
-    assert np.isnan(slack[0]) and slack[1:].tolist() == pytest.approx([0.05, 0.1, 0.15])
 
 
 def test_auxiliary_token_needs_the_auxiliary_loss():

@@ -12,7 +12,6 @@ import pytest
 
 from panovine.app.cli import main
 from panovine.episodes import EpisodeStore
-from panovine.sim.robot import SimRobot
 
 
 def test_view_writes_the_grid_and_schematics(tmp_path, capsys):
@@ -53,10 +52,6 @@ def test_collect_records_expert_episodes_into_a_store(tmp_path, capsys):
     frame = store.frame(int(np.argmax(revealed[last])), last)
     assert frame.shape == (24, 32, 3) and frame.any()
     assert "recorded 1 reach episode(s)" in capsys.readouterr().out
-    # the odometer's excess over the deployed length: the seed's initial buckle, as the expert never buckles
-    robot = SimRobot("reach", seed=4, render=False)
-    assert store.episodes[0].info["buckles"] == 0
-    assert store.episodes[0].info["slack_m"] == pytest.approx(robot.params.initial_buckle, abs=1e-5) and robot.params.initial_buckle > 0
     # appending more of the same layout works
     assert main(["sim", "collect", "--task", "reach", "--episodes", "1", "--seed-start", "5", "--size", "24x32", "--out", str(out)]) == 0
     assert [e.seed for e in EpisodeStore(out).episodes] == [4, 5]
