@@ -340,7 +340,7 @@ class DiffusionPolicy(nn.Module):
         self.action_normalizer.fit(actions)
         if self.privileged_normalizer is not None:
             self.privileged_normalizer.fit(privileged)
-        lead = np.asarray(actions)[..., 0]
+        lead = actions[..., 0]
         far = np.abs(lead) > FAR_LENGTH_TARGET_M
         if not far.any():
             return []

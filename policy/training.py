@@ -183,15 +183,13 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
         privileged_dim=data.privileged_dim, aux_classes=data.aux_classes,
     )
     start_epoch, step = 0, 0
+    data_warnings: list[str] = []
     if resume:
         info = read_info(latest)
         load_weights(policy, latest / "model.safetensors")
         start_epoch, step = info.epoch, info.step
     else:
-        for warning in policy.fit_normalizers(*data.normalizer_samples()):
-            if env.is_main:
-                print(f"warning: {warning}", file=sys.stderr)
-                log.write(event="warning", text=warning)
+        data_warnings = policy.fit_normalizers(*data.normalizer_samples())
     policy.to(target).train()
     optimizer = make_optimizer(policy, config.train)
     ema = EMA(policy, config.train.ema_power, config.train.ema_max_decay, step=step) if env.is_main else None
@@ -225,6 +223,10 @@ def train(config: PolicyConfig, out_dir: str | Path, resume: bool = False, devic
     summary["steering_share_drawn"] = float(data.train.windows.steering[drawn].mean()) if len(drawn) else 0.0
     log.write(event="start", resume=resume, step=step, epoch=start_epoch, world_size=env.world_size, device=str(target),
               bf16=autocast, **summary)
+    for warning in data_warnings:  # after the start record: the log's first line stays the run's description
+        log.write(event="warning", text=warning)
+        if env.is_main:
+            print(f"warning: {warning}", file=sys.stderr)
     if env.is_main and progress:
         progress_print(
             f"train: {summary['train_episodes']} episodes, {summary['train_windows']} windows "
