@@ -10,7 +10,7 @@ A plan is a list of steps, carried out in order:
   does the same for a direction of the tip in the horizontal plane (degrees from +x towards +y);
   with `grow: G` (0 < G <= 1) it does not stop: it grows on at G of the cruise feed and aims again from
   where the body is at every step, until the tip's path passes through the point (a turn made while
-  growing, as an operator steers a vine);
+  growing, as an operator steers a vine), or until the joint has settled at its limit short of that;
 - `bend: {joint: J, angle_deg: A}`: stop growing and move joint J to A (a pitch lift, say); a joint
   the scene blocks is left where it stopped;
 - `track: {role: R}`: grow until the task ends, and steer only on what the cameras show: while an
@@ -436,14 +436,21 @@ class ScriptedExpert:
 
     def _steer_growing(self, step: Aim) -> bool:
         """An aim made while growing: the joint's goal is aimed again at every step, from where the body
-        is now; done once the tip's path passes through the point (or after the time a whole turn takes,
-        for a joint the scene blocks)."""
+        is now; done once the tip's path passes through the point, once the joint has settled at its limit
+        short of that (it can turn no further), or after the time a whole turn takes (a joint the scene
+        blocks). Without the limit's end, a turn pinned there grew on at the aim's slow feed until that
+        timeout, 10 s more in a third of the course's episodes, and those episodes reached the next turn
+        with another body (policy/README, "An aim pinned at its joint's limit")."""
         physics = self.physics
+        j = step.joint
         error = self._aim_correction(step)
-        self._goal = self._clip(step.joint, physics.q[step.joint] + error)
-        self.targets[step.joint] = _toward(self.targets[step.joint], self._goal, step.rate * self._dt)
-        allowed = _STEP_TIMEOUT + physics.model.joints[step.joint].limit * 2 / step.rate
-        return abs(error) <= _AIM_TOLERANCE or physics.t - self._step_started > allowed
+        self._goal = self._clip(j, physics.q[j] + error)
+        self.targets[j] = _toward(self.targets[j], self._goal, step.rate * self._dt)
+        limit = physics.model.joints[j].limit
+        pinned = (abs(self.targets[j]) >= limit and np.sign(self.targets[j]) == np.sign(error)
+                  and abs(physics.motor_speed[j]) < _SETTLE_SPEED)
+        allowed = _STEP_TIMEOUT + limit * 2 / step.rate
+        return abs(error) <= _AIM_TOLERANCE or pinned or physics.t - self._step_started > allowed
 
     def _track(self, step: Track) -> float:
         """One step of a `track`: the spool target, after turning towards what is in view."""

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from panovine.sim.expert import TURN_RATE_DEG
+from panovine.sim.expert import TURN_RATE_DEG, ScriptedExpert
 from panovine.sim.robot import SimRobot
 from panovine.app.rollouts import replay, run_expert
 from panovine.robot import CONTROL_HZ
@@ -73,9 +73,8 @@ def test_expert_grows_mostly_and_turns_at_an_operators_rate():
     assert robot.physics.buckles == 0
 
 
-def expert_on_a_floor(tmp_path, name: str, aim: dict, success: dict, walls: tuple[dict, ...] = ()):
-    """The expert on a floor scene of its own (grow to 1.3 m, `aim`, grow on): its result, robot and the
-    body's length at every step."""
+def floor_scene(tmp_path, name: str, aim: dict, success: dict, walls: tuple[dict, ...] = ()) -> str:
+    """A floor scene of its own whose expert grows to 1.3 m, carries out `aim` and grows on: its path."""
     scene = {
         "name": name, "time_limit": 120, "stuck_seconds": 3, "base": {"position": [0, 0]},
         "initial_length": [1.1, 1.1],
@@ -86,7 +85,12 @@ def expert_on_a_floor(tmp_path, name: str, aim: dict, success: dict, walls: tupl
     }
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(scene))
-    robot = SimRobot(str(path), seed=1, render=False)
+    return str(path)
+
+
+def expert_on_a_floor(tmp_path, name: str, aim: dict, success: dict, walls: tuple[dict, ...] = ()):
+    """The expert on `floor_scene`: its result, robot and the body's length at every step."""
+    robot = SimRobot(floor_scene(tmp_path, name, aim, success, walls), seed=1, render=False)
     lengths = []
     result = run_expert(robot, on_step=lambda obs, action: lengths.append(robot.physics.length))
     return result, robot, lengths
@@ -125,3 +129,26 @@ def test_an_aim_stops_for_its_turn_or_with_grow_turns_while_growing(tmp_path, gr
         assert grown > 0.05  # it grows on through the turn
     else:
         assert grown < 0.02  # it stops for the turn
+
+
+def test_a_growing_aim_pinned_at_its_joints_limit_ends_once_the_joint_has_settled_there(tmp_path):
+    # A point far to the side: at its limit joint 0 still leaves the tip's path short of it. The aim goes
+    # on to the next step once the joint has settled there, not at the end of the time a whole turn may
+    # take (on the course that grew on at the aim's slow feed for 10 s, policy/README).
+    path = floor_scene(tmp_path, "aside", {"joint": 0, "at": [1.5, 3.0, 0.08], "grow": 0.3},
+                       {"center": [4, 0, 0.1], "half": [0.1, 0.1, 0.1]})
+    robot = SimRobot(path, seed=1, render=False)
+    expert = ScriptedExpert(robot)
+    began = ended = None
+    while ended is None and robot.now() < 60:
+        robot.command(expert.act())
+        robot.wait_until(robot.now() + 1.0 / CONTROL_HZ)
+        if began is None and expert.index == 1:
+            began = robot.now()
+        if expert.index == 2:
+            ended = robot.now()
+    limit = robot.model.joints[0].limit
+    assert ended is not None
+    assert abs(robot.physics.q[0]) > limit - np.deg2rad(2)  # it turned as far as the joint goes
+    turn_time = limit / np.deg2rad(TURN_RATE_DEG)
+    assert ended - began < turn_time + 3.0  # and went on soon after (the step's timeout: turn_time * 2 + 5)

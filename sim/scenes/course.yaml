@@ -69,12 +69,15 @@ failures:
 # aiming from the body's actual state each time. Aims turn while growing at 0.3 of the feed, as an
 # operator steers a vine: a policy learned from such turns gets further along the course than one
 # learned from turns made standing (policy/README); at 1.0 the body outruns its turns and misses the
-# branch or stalls.
+# branch or stalls. The second turn begins at 2.1 m of body, before the body beyond the first can reach the
+# branch's east wall: begun at 2.2 m, the wall had already straightened the tip in a third of the
+# episodes and the turn came out 30 deg smaller there, two kinds of demonstration at one state that no
+# policy input tells apart (policy/README, "An aim pinned at its joint's limit").
 expert:
   steps:
     - grow_until: {tip_in: {center: [1.65, 0.0, 0.08], half: [0.1, 0.3, 0.2]}}
     - aim: {joint: 0, at: [1.6, -1.0, 0.08], grow: 0.3}
-    - grow_until: {length: 2.2}
+    - grow_until: {length: 2.1}
     - aim: {joint: 2, at: [1.42, -2.1, 0.45], grow: 0.3}
     - grow_until: {tip_in: {center: [1.4, -1.950, 0.6], half: [0.4, 0.05, 0.3]}}
     - aim: {joint: 4, at: [1.27, -3.0, 0.55], varies_with: end_side, offset: [far, obstacle], grow: 0.3}
