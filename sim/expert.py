@@ -439,7 +439,7 @@ class ScriptedExpert:
         is now; done once the tip's path passes through the point, once the joint has settled at its limit
         short of that (it can turn no further), or after the time a whole turn takes (a joint the scene
         blocks). Without the limit's end, a turn pinned there grew on at the aim's slow feed until that
-        timeout, 10 s more in a third of the course's episodes, and those episodes reached the next turn
+        timeout, 10 s more in 17 of 40 course demonstrations, and those reached the next turn
         with another body (policy/README, "An aim pinned at its joint's limit")."""
         physics = self.physics
         j = step.joint
