@@ -419,7 +419,7 @@ class ScriptedExpert:
             self.targets[j] = _toward(self.targets[j], self._goal, step.rate * self._dt)
             self._step_started = physics.t  # settling and its timeout count from the end of the turn
             return False
-        settled = abs(physics.motor_speed[j]) < _SETTLE_SPEED and physics.t - self._step_started > 0.3
+        settled = self._still(j) and physics.t - self._step_started > 0.3
         timed_out = physics.t - self._step_started > _STEP_TIMEOUT
         if not (settled or timed_out):
             return False
@@ -447,10 +447,13 @@ class ScriptedExpert:
         self._goal = self._clip(j, physics.q[j] + error)
         self.targets[j] = _toward(self.targets[j], self._goal, step.rate * self._dt)
         limit = physics.model.joints[j].limit
-        pinned = (abs(self.targets[j]) >= limit and np.sign(self.targets[j]) == np.sign(error)
-                  and abs(physics.motor_speed[j]) < _SETTLE_SPEED)
+        pinned = abs(self.targets[j]) >= limit and np.sign(self.targets[j]) == np.sign(error) and self._still(j)
         allowed = _STEP_TIMEOUT + limit * 2 / step.rate
         return abs(error) <= _AIM_TOLERANCE or pinned or physics.t - self._step_started > allowed
+
+    def _still(self, j: int) -> bool:
+        """Whether joint `j` has settled (turns slower than `_SETTLE_SPEED`)."""
+        return abs(self.physics.motor_speed[j]) < _SETTLE_SPEED
 
     def _track(self, step: Track) -> float:
         """One step of a `track`: the spool target, after turning towards what is in view."""
