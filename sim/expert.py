@@ -11,10 +11,6 @@ A plan is a list of steps, carried out in order:
   with `grow: G` (0 < G <= 1) it does not stop: it grows on at G of the cruise feed and aims again from
   where the body is at every step, until the tip's path passes through the point (a turn made while
   growing, as an operator steers a vine), or until the joint has settled at its limit short of that;
-  with `jitter: [X, Y, Z]` the point moves by a uniform draw within those half-widths (m), once per
-  episode from its seed: demonstrations whose turns end in a spread of places, each corrected by the
-  aims after it from where the body went, which a policy can learn to correct from (one plan per seed,
-  so a replica of the episode follows the same);
 - `bend: {joint: J, angle_deg: A}`: stop growing and move joint J to A (a pitch lift, say); a joint
   the scene blocks is left where it stopped;
 - `track: {role: R}`: grow until the task ends, and steer only on what the cameras show: while an
@@ -141,9 +137,8 @@ class Retract:
 Step = GrowUntil | Aim | Bend | Track
 
 
-def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...], rng: np.random.Generator | None = None) -> list[Step]:
-    """The scene's `expert:` plan as steps in this episode's coordinates; errors name the key. An aim's
-    `jitter` moves its point by a draw from `rng` (none: the point as written)."""
+def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...]) -> list[Step]:
+    """The scene's `expert:` plan as steps in this episode's coordinates; errors name the key."""
     spec = scene.spec
     top = Document({"expert": spec.expert}, f"{spec.name} scene").fields()
     plan = top.sub("expert")
@@ -188,14 +183,7 @@ def read_plan(scene: SceneInstance, joint_axes: tuple[str, ...], rng: np.random.
             turn_rate = rate(step, TURN_RATE_DEG)
             grow = float(step.number("grow", 0.0, minimum=0.0, maximum=1.0))
             if step.has("at"):
-                point = placed(step, "at")
-                if step.has("jitter"):
-                    half = np.asarray(step.vector("jitter", 3), float)
-                    if np.any(half < 0):
-                        raise step.error("jitter", "give half-widths >= 0 (m)")
-                    if rng is not None:
-                        point = point + rng.uniform(-half, half)
-                steps.append(Aim(joint=j, at=point, rate=turn_rate, grow=grow))
+                steps.append(Aim(joint=j, at=placed(step, "at"), rate=turn_rate, grow=grow))
             else:
                 angle = np.deg2rad(step.number("heading_deg"))
                 direction = np.array([np.cos(angle), np.sin(angle), 0.0])
@@ -228,9 +216,7 @@ class ScriptedExpert:
     def __init__(self, robot, resume: bool = False):
         self.robot = robot
         self.physics = robot.physics
-        # The jitter's own stream of the episode's seed: a replica of the episode draws the same plan.
-        jitter = np.random.default_rng(np.random.SeedSequence(robot.seed).spawn(4)[3])
-        self.plan = read_plan(robot.scene, tuple(j.axis for j in robot.model.joints), jitter)
+        self.plan = read_plan(robot.scene, tuple(j.axis for j in robot.model.joints))
         self.agenda: list[Step | Retract] = list(self.plan)
         self.index = 0
         self.begin_lengths: dict[int, float] = {}  # plan step -> body length when it began

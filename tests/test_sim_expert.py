@@ -152,20 +152,3 @@ def test_a_growing_aim_pinned_at_its_joints_limit_ends_once_the_joint_has_settle
     assert abs(robot.physics.q[0]) > limit - np.deg2rad(2)  # it turned as far as the joint goes
     turn_time = limit / np.deg2rad(TURN_RATE_DEG)
     assert ended - began < turn_time + 3.0  # and went on soon after (the step's timeout: turn_time * 2 + 5)
-
-
-def test_a_jittered_aim_draws_its_point_once_per_episode_from_the_seed(tmp_path):
-    aim = {"joint": 0, "at": [3.0, 1.0, 0.08], "jitter": [0.2, 0.2, 0]}
-    path = floor_scene(tmp_path, "jittered", aim, {"center": [3.5, 1.2, 0.1], "half": [0.2, 0.7, 0.2]})
-    points = {seed: ScriptedExpert(SimRobot(path, seed=seed, render=False)).plan[1].at for seed in range(6)}
-    # the same seed draws the same point (a takeover's replica of the episode follows the same plan)
-    assert ScriptedExpert(SimRobot(path, seed=3, render=False)).plan[1].at == pytest.approx(points[3])
-    spread = np.array(list(points.values()))
-    assert np.all(np.abs(spread - [3.0, 1.0, 0.08]) <= [0.2, 0.2, 0]) and np.ptp(spread[:, 0]) > 0.05
-    # and each episode's tip passes through its own point
-    for seed in (3, 4):
-        robot = SimRobot(path, seed=seed, render=False)
-        tips = []
-        result = run_expert(robot, on_step=lambda obs, action: tips.append(robot.physics.tip()[:2].copy()))
-        assert result.status.success, result.status
-        assert np.min(np.linalg.norm(np.array(tips) - points[seed][:2], axis=1)) < 0.03

@@ -185,24 +185,3 @@ def test_scene_vector_describes_the_draw_in_a_fixed_layout():
     assert va[names.index("can x")] == pytest.approx(can.start_xy[0]) and va[names.index("can present")] == 1
     assert va[names.index("bottle present")] == 0
     assert va[names.index("offset target x")] == pytest.approx(a.transform.offsets["target"][0])
-
-
-def test_an_aims_jitter_moves_its_point_by_a_draw_within_its_half_widths():
-    data = copy.deepcopy(_raw("course"))
-    index = next(i for i, step in enumerate(data["expert"]["steps"]) if step.get("aim", {}).get("joint") == 2)
-    data["expert"]["steps"][index]["aim"]["jitter"] = [0.15, 0.05, 0]
-    scene = draw_scene(SceneSpec.from_mapping(data, "course.yaml"), np.random.default_rng(0))
-
-    def point(rng):
-        return read_plan(scene, ("yaw", "pitch") * 3, rng)[index].at
-
-    written = point(None)
-    assert written == pytest.approx(read_plan(draw_scene(COURSE, np.random.default_rng(0)), ("yaw", "pitch") * 3)[index].at)
-    moves = np.array([point(np.random.default_rng(seed)) - written for seed in range(200)])
-    assert np.all(np.abs(moves) <= [0.15, 0.05, 0]) and np.all(moves[:, 2] == 0)
-    assert np.ptp(moves[:, 0]) > 0.25 and np.ptp(moves[:, 1]) > 0.08  # the draws span the widths
-    assert point(np.random.default_rng(7)) == pytest.approx(point(np.random.default_rng(7)))
-    data["expert"]["steps"][index]["aim"]["jitter"] = [-0.1, 0, 0]
-    scene = draw_scene(SceneSpec.from_mapping(data, "course.yaml"), np.random.default_rng(0))
-    with pytest.raises(ConfigError, match=r"expert.steps\[\d+\].aim.jitter: give half-widths >= 0"):
-        read_plan(scene, ("yaw", "pitch") * 3)
